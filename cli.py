@@ -1,0 +1,204 @@
+"""The ``ahrsref`` command: parse, validate, call, render, exit code.
+
+Exit codes: 0 success; 2 bad input or arguments (one line on stderr naming the
+file, column or value and what is expected); 1 an internal error (traceback).
+A command that fails leaves no partial output behind.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import warnings
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, NoReturn
+
+from ahrsref.errors import AhrsrefError, AhrsrefWarning, InputError
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (exit 2) instead of usage + error."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _show_warning(message: Warning | str, category: type[Warning], filename: str, lineno: int,
+                  file: Any = None, line: str | None = None) -> None:
+    if issubclass(category, AhrsrefWarning):
+        print(f"warning: {message}", file=sys.stderr)
+    else:  # a library's own warning: keep it short too
+        print(f"warning: {category.__name__}: {message}", file=sys.stderr)
+
+
+def _summary(run: Any, where: Path) -> str:
+    parts = [f"{where}: {run.name}, {run.duration_s:.1f} s, {len(run.imu)} IMU samples at "
+             f"{run.sample_rate_hz:.4g} Hz, body frame {run.meta.get('body_frame')}"]
+    tables = ["imu"] + (["mag"] if run.mag is not None else [])
+    tables += [f"attitude/{k}" for k in run.attitude] + [f"aiding/{k}" for k in run.aiding]
+    tables += ["scored"] if run.scored is not None else []
+    parts.append("  tables: " + ", ".join(tables))
+    return "\n".join(parts)
+
+
+# ---------------------------------------------------------------------------
+# commands
+# ---------------------------------------------------------------------------
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from ahrsref.datasets.run import write_run
+    from ahrsref.datasets.simulate import simulate
+
+    sim = simulate(args.profile, seed=args.seed, duration_s=args.duration, condition=args.condition)
+    out = write_run(sim.run, args.out)
+    print(_summary(sim.run, out))
+    return 0
+
+
+def cmd_import(args: argparse.Namespace) -> int:
+    from ahrsref.datasets.run import write_run
+
+    if args.format == "broad":
+        from ahrsref.datasets.broad import import_broad
+
+        if args.map is not None:
+            raise InputError("--map is not used with the broad format (its layout is fixed)")
+        run = import_broad(args.src)
+    else:
+        from ahrsref.datasets.tabular import import_table
+
+        if args.map is None:
+            raise InputError(f"import {args.format} needs --map MAP.toml (see the README's map format)")
+        run = import_table(args.src, args.map, args.format)
+    out = write_run(run, args.out)
+    print(_summary(run, out))
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from ahrsref.datasets.run import read_attitude, read_meta
+    from ahrsref.datasets.tum import write_tum
+
+    read_meta(args.run)
+    df = read_attitude(args.run, args.name)
+    n = write_tum(df, args.out)
+    print(f"{args.out}: {n} poses of attitude/{args.name} (TUM, positions zero)")
+    return 0
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    from ahrsref.datasets.run import read_run
+
+    run = read_run(args.run)
+    print(_summary(run, Path(args.run)))
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from ahrsref.datasets.run import read_run, write_run
+    from ahrsref.datasets.simulate import simulate
+
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out}: exists and is not a folder (expected a folder for the demo output)")
+    sim = simulate("fms", seed=args.seed, condition="I")
+    run_dir = write_run(sim.run, out / "run")
+    run = read_run(run_dir)  # read back: the folder is valid by the contract
+    print(_summary(run, run_dir))
+    print("demo: simulated the paper's FMS run (condition I: heading +30 deg at 16 knots, 180 s).")
+    print("demo: calibrate, smooth and score are not in this version yet; the run folder above is "
+          "ready for them.")
+    return 0
+
+
+# ---------------------------------------------------------------------------
+# parser and entry point
+# ---------------------------------------------------------------------------
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be positive")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from ahrsref import __version__
+    from ahrsref.datasets.simulate import PROFILES
+
+    # --quiet works before or after the command; SUPPRESS keeps a subcommand's
+    # default from overwriting a --quiet given before it
+    common = _Parser(add_help=False)
+    common.add_argument("--quiet", "-q", action="store_true", default=argparse.SUPPRESS, help="no progress bars")
+    parser = _Parser(prog="ahrsref",
+                     description="Offline reference attitude for MEMS AHRS runs, and scoring against it.")
+    parser.add_argument("--quiet", "-q", action="store_true", default=False, help="no progress bars")
+    parser.add_argument("--version", action="version", version=f"ahrsref {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+
+    p = sub.add_parser("simulate", parents=[common], help="simulate a test profile of the seed paper")
+    p.add_argument("profile", choices=PROFILES, metavar="PROFILE", help=" | ".join(PROFILES))
+    p.add_argument("--out", required=True, help="run folder to write")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--duration", type=_positive_float, default=None,
+                   help="seconds (default: static 300, kinematic 300, fms 180, mission 3600)")
+    p.add_argument("--condition", choices=("I", "II"), default="I",
+                   help="fms only: I = heading +30 deg, II = -30 deg (default I)")
+    p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("import", parents=[common], help="import a log into a run folder")
+    p.add_argument("format", choices=("broad", "csv", "parquet"), metavar="FORMAT",
+                   help="broad | csv | parquet")
+    p.add_argument("src", help="file to import")
+    p.add_argument("--out", required=True, help="run folder to write")
+    p.add_argument("--map", default=None, help="column map (TOML) for csv and parquet")
+    p.set_defaults(func=cmd_import)
+
+    p = sub.add_parser("export", parents=[common], help="export an attitude table")
+    p.add_argument("format", choices=("tum",), metavar="FORMAT", help="tum")
+    p.add_argument("run", help="run folder")
+    p.add_argument("name", help="attitude table name (e.g. ekf, reference, truth)")
+    p.add_argument("--out", required=True, help="file to write")
+    p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser("info", parents=[common], help="check a run folder and summarise it")
+    p.add_argument("run", help="run folder")
+    p.set_defaults(func=cmd_info)
+
+    p = sub.add_parser("demo", parents=[common], help="run the whole chain on a built-in simulated FMS run")
+    p.add_argument("--out", required=True, help="folder for DIR/run (and later DIR/report)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.set_defaults(func=cmd_demo)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    from ahrsref.progress import set_quiet
+
+    set_quiet(bool(getattr(args, "quiet", False)))
+    with warnings.catch_warnings():
+        warnings.simplefilter("always", AhrsrefWarning)
+        warnings.showwarning = _show_warning
+        try:
+            code: int = args.func(args)
+        except AhrsrefError as exc:
+            print(f"ahrsref {args.command}: error: {exc}", file=sys.stderr)
+            return 2
+        except KeyboardInterrupt:
+            print(f"ahrsref {args.command}: interrupted", file=sys.stderr)
+            return 130
+    return code
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

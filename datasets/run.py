@@ -1,0 +1,229 @@
+"""The `Run` model and the run folder on disk (DESIGN.md, "Run folder").
+
+```
+RUN/
+  meta.json              {"schema": 1, "name": ..., "nav_frame": "NED", "body_frame": "FRD", ...}
+  imu.parquet            t, gx, gy, gz [rad/s], ax, ay, az [m/s^2]
+  mag.parquet            t, mx, my, mz [uT]          (optional)
+  attitude/NAME.parquet  t, qw, qx, qy, qz [, sigma_roll, sigma_pitch, sigma_yaw in rad]
+  aiding/NAME.parquet    depth (t, depth_m), speed (t, speed_m_s), ...
+  scored.parquet         t, scored (bool)            (optional)
+```
+
+`read_run` validates every table (`ahrsref.datasets.validate`); `write_run`
+writes a whole folder into a temporary sibling and renames it into place, so a
+failure leaves no partial run behind.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from ahrsref.datasets import validate as v
+from ahrsref.errors import InputError
+
+_NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")
+
+
+@dataclass
+class Run:
+    """One recorded (or simulated) run, in the contract's units and frames.
+
+    Attributes:
+        imu: columns t [s], gx, gy, gz [rad/s], ax, ay, az [m/s^2] (specific force), body frame.
+        meta: the meta.json content (``schema``, ``name``, ``nav_frame``, ``body_frame``, ...).
+        mag: columns t [s], mx, my, mz [uT], body frame; None when the run has no magnetometer.
+        attitude: name -> table t, qw, qx, qy, qz (body->NED, scalar first) [, sigma_* rad].
+        aiding: name -> table t and the stream's columns (``depth_m``, ``speed_m_s``, ...).
+        scored: table t, scored (bool): the spans that count when scoring; None = all.
+    """
+
+    imu: pd.DataFrame
+    meta: dict[str, Any]
+    mag: pd.DataFrame | None = None
+    attitude: dict[str, pd.DataFrame] = field(default_factory=dict)
+    aiding: dict[str, pd.DataFrame] = field(default_factory=dict)
+    scored: pd.DataFrame | None = None
+
+    @property
+    def name(self) -> str:
+        return str(self.meta.get("name", "run"))
+
+    @property
+    def t_s(self) -> np.ndarray:
+        """IMU time stamps (N,) [s]."""
+        return self.imu["t"].to_numpy()
+
+    @property
+    def omega_b_rad_s(self) -> np.ndarray:
+        """Gyro (N, 3) [rad/s], body frame."""
+        return self.imu[["gx", "gy", "gz"]].to_numpy()
+
+    @property
+    def f_b_m_s2(self) -> np.ndarray:
+        """Accelerometer specific force (N, 3) [m/s^2], body frame."""
+        return self.imu[["ax", "ay", "az"]].to_numpy()
+
+    @property
+    def duration_s(self) -> float:
+        t = self.t_s
+        return float(t[-1] - t[0])
+
+    @property
+    def sample_rate_hz(self) -> float:
+        """Median IMU sample rate [Hz]."""
+        return float(1.0 / np.median(np.diff(self.t_s)))
+
+    def validated(self, source: str = "run") -> Run:
+        """A copy with every table checked and cleaned (see `ahrsref.datasets.validate`)."""
+        return Run(
+            imu=v.validate_imu(self.imu, f"{source}/imu"),
+            meta=v.validate_meta(self.meta, f"{source}/meta.json"),
+            mag=None if self.mag is None else v.validate_mag(self.mag, f"{source}/mag"),
+            attitude={
+                check_name(k, "attitude"): v.validate_attitude(df, f"{source}/attitude/{k}")
+                for k, df in self.attitude.items()
+            },
+            aiding={
+                check_name(k, "aiding"): v.validate_aiding(df, k, f"{source}/aiding/{k}")
+                for k, df in self.aiding.items()
+            },
+            scored=None if self.scored is None else v.validate_scored(self.scored, f"{source}/scored"),
+        )
+
+
+def check_name(name: str, kind: str) -> str:
+    """A table name usable as a file name (letters, digits, ``_ . -``)."""
+    if not _NAME_RE.match(name):
+        raise InputError(f"{kind} name {name!r} is not usable as a file name (letters, digits, _ . -)")
+    return name
+
+
+def _read_parquet(path: Path) -> pd.DataFrame:
+    try:
+        return pd.read_parquet(path, engine="pyarrow")
+    except FileNotFoundError:
+        raise InputError(f"{path}: file not found") from None
+    except Exception as exc:  # pyarrow raises several types for damaged files
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise InputError(f"{path}: not a readable Parquet file ({first})") from None
+
+
+def read_meta(run_dir: str | os.PathLike[str]) -> dict[str, Any]:
+    """Read and check ``RUN/meta.json``."""
+    path = Path(run_dir) / "meta.json"
+    if not Path(run_dir).is_dir():
+        raise InputError(f"{run_dir}: no such run folder")
+    if not path.is_file():
+        raise InputError(f"{run_dir}: not a run folder (no meta.json)")
+    try:
+        meta = json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: not valid JSON ({exc})") from None
+    return v.validate_meta(meta, str(path))
+
+
+def read_attitude(run_dir: str | os.PathLike[str], name: str) -> pd.DataFrame:
+    """Read and check one attitude table ``RUN/attitude/NAME.parquet``."""
+    path = Path(run_dir) / "attitude" / f"{check_name(name, 'attitude')}.parquet"
+    if not path.is_file():
+        have = sorted(p.stem for p in (Path(run_dir) / "attitude").glob("*.parquet"))
+        raise InputError(
+            f"{path}: no attitude table {name!r} (the run has: {', '.join(have) or 'none'})"
+        )
+    return v.validate_attitude(_read_parquet(path), str(path))
+
+
+def read_run(run_dir: str | os.PathLike[str]) -> Run:
+    """Read a run folder and validate every table in it."""
+    root = Path(run_dir)
+    meta = read_meta(root)
+    imu_path = root / "imu.parquet"
+    if not imu_path.is_file():
+        raise InputError(f"{imu_path}: file not found (every run needs imu.parquet)")
+    imu = v.validate_imu(_read_parquet(imu_path), str(imu_path))
+    mag_path = root / "mag.parquet"
+    mag = v.validate_mag(_read_parquet(mag_path), str(mag_path)) if mag_path.is_file() else None
+    attitude = {}
+    for p in sorted((root / "attitude").glob("*.parquet")):
+        attitude[p.stem] = v.validate_attitude(_read_parquet(p), str(p))
+    aiding = {}
+    for p in sorted((root / "aiding").glob("*.parquet")):
+        aiding[p.stem] = v.validate_aiding(_read_parquet(p), p.stem, str(p))
+    sc_path = root / "scored.parquet"
+    scored = v.validate_scored(_read_parquet(sc_path), str(sc_path)) if sc_path.is_file() else None
+    return Run(imu=imu, meta=meta, mag=mag, attitude=attitude, aiding=aiding, scored=scored)
+
+
+def _write_table(df: pd.DataFrame, path: Path) -> None:
+    df.reset_index(drop=True).to_parquet(path, engine="pyarrow", index=False)
+
+
+def write_run(run: Run, run_dir: str | os.PathLike[str]) -> Path:
+    """Write ``run`` as a run folder at ``run_dir``, all or nothing.
+
+    An existing empty folder, or an existing run folder (one with meta.json),
+    is replaced; any other existing path is refused.
+    """
+    dest = Path(run_dir)
+    if dest.exists():
+        if not dest.is_dir():
+            raise InputError(f"{dest}: exists and is not a folder (expected a run folder path)")
+        if any(dest.iterdir()) and not (dest / "meta.json").is_file():
+            raise InputError(f"{dest}: exists, is not empty and is not a run folder; choose another --out")
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent))
+    try:
+        meta = {"schema": v.SCHEMA_VERSION, "nav_frame": "NED", "body_frame": "FRD"} | run.meta
+        (tmp / "meta.json").write_text(json.dumps(meta, indent=2, sort_keys=False) + "\n", encoding="utf-8")
+        _write_table(run.imu, tmp / "imu.parquet")
+        if run.mag is not None:
+            _write_table(run.mag, tmp / "mag.parquet")
+        if run.attitude:
+            (tmp / "attitude").mkdir()
+            for name, df in run.attitude.items():
+                _write_table(df, tmp / "attitude" / f"{check_name(name, 'attitude')}.parquet")
+        if run.aiding:
+            (tmp / "aiding").mkdir()
+            for name, df in run.aiding.items():
+                _write_table(df, tmp / "aiding" / f"{check_name(name, 'aiding')}.parquet")
+        if run.scored is not None:
+            _write_table(run.scored, tmp / "scored.parquet")
+        if dest.exists():
+            old = dest.with_name(f".{dest.name}.old-{os.getpid()}")
+            dest.rename(old)
+            tmp.rename(dest)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            tmp.rename(dest)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return dest
+
+
+def write_attitude(run_dir: str | os.PathLike[str], name: str, df: pd.DataFrame) -> Path:
+    """Add or replace ``RUN/attitude/NAME.parquet`` atomically (checked first)."""
+    df = v.validate_attitude(df, f"attitude table {name!r}")
+    folder = Path(run_dir) / "attitude"
+    folder.mkdir(exist_ok=True)
+    path = folder / f"{check_name(name, 'attitude')}.parquet"
+    fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=".tmp", dir=folder)
+    os.close(fd)
+    try:
+        _write_table(df, Path(tmp))
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
