@@ -49,9 +49,11 @@ def _summary(run: Any, where: Path) -> str:
 
 def cmd_simulate(args: argparse.Namespace) -> int:
     from ahrsref.datasets.run import write_run
-    from ahrsref.datasets.simulate import simulate
+    from ahrsref.datasets.simulate import load_sensor_model, simulate
 
-    sim = simulate(args.profile, seed=args.seed, duration_s=args.duration, condition=args.condition)
+    sensor = None if args.sensor is None else load_sensor_model(args.sensor)
+    sim = simulate(args.profile, seed=args.seed, duration_s=args.duration, condition=args.condition,
+                   sensor=sensor)
     out = write_run(sim.run, args.out)
     print(_summary(sim.run, out))
     return 0
@@ -151,6 +153,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="seconds (default: static 300, kinematic 300, fms 180, mission 3600)")
     p.add_argument("--condition", choices=("I", "II"), default="I",
                    help="fms only: I = heading +30 deg, II = -30 deg (default I)")
+    p.add_argument("--sensor", default=None,
+                   help="TOML file overriding SensorModel fields (noise, biases, field_ut, dip_deg, ...)")
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("import", parents=[common], help="import a log into a run folder")

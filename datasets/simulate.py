@@ -48,9 +48,13 @@ Deterministic for a seed.
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import os
+import tomllib
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -145,6 +149,54 @@ class SensorModel:
             return np.zeros(3)
         lat = self.latitude_deg * _DEG
         return EARTH_RATE_RAD_S * np.array([math.cos(lat), 0.0, -math.sin(lat)])
+
+
+def load_sensor_model(path: str | os.PathLike[str]) -> SensorModel:
+    """A `SensorModel` with the fields given in a TOML file (the rest default).
+
+    Example: ``field_ut = 30.0``, ``dip_deg = 40.0``,
+    ``hard_iron_ut = [0.0, 0.0, 0.0]``, ``earth_rate = false``.
+    """
+    src = Path(path)
+    try:
+        spec = tomllib.loads(src.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError(f"{src}: sensor file not found") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"{src}: not valid TOML ({exc})") from None
+    known = {f.name: f for f in dataclasses.fields(SensorModel)}
+    values: dict[str, Any] = {}
+    for key, val in spec.items():
+        if key not in known:
+            raise InputError(f"{src}: unknown sensor field {key!r} (known: {', '.join(known)})")
+        default = getattr(SensorModel(), key)
+        if isinstance(default, bool):
+            if not isinstance(val, bool):
+                raise InputError(f"{src}: {key} = {val!r}, expected true or false")
+        elif isinstance(default, float):
+            if isinstance(val, bool) or not isinstance(val, int | float) or not math.isfinite(val):
+                raise InputError(f"{src}: {key} = {val!r}, expected a number")
+            if val < 0 and key not in ("declination_deg", "latitude_deg", "dip_deg"):
+                raise InputError(f"{src}: {key} = {val!r}, expected a value >= 0")
+            val = float(val)
+        else:
+            shape = np.shape(default)
+            try:
+                arr = np.asarray(val, dtype=np.float64)
+            except (TypeError, ValueError):
+                arr = np.zeros(0)
+            if arr.shape != shape or not np.isfinite(arr).all():
+                raise InputError(f"{src}: {key} must be numbers of shape {shape}")
+            if key == "soft_iron_distortion" and (
+                not np.allclose(arr, arr.T) or np.linalg.eigvalsh(arr).min() <= 0
+            ):
+                raise InputError(f"{src}: soft_iron_distortion must be symmetric positive definite")
+            val = tuple(tuple(r) for r in arr.tolist()) if arr.ndim == 2 else tuple(arr.tolist())
+        values[key] = val
+    model = dataclasses.replace(SensorModel(), **values)
+    if model.sample_rate_hz <= 0 or model.aiding_rate_hz <= 0:
+        raise InputError(f"{src}: sample_rate_hz and aiding_rate_hz must be positive")
+    return model
 
 
 # ---------------------------------------------------------------------------

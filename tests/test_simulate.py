@@ -127,3 +127,25 @@ def test_cli_profiles_write_valid_runs(tmp_path: Path, profile: str):
     ypr = np.degrees(quat_to_euler_zyx(q_err))
     rms = np.sqrt(np.mean(ypr**2, axis=0))
     assert 0.5 < rms[0] < 3.0 and 0.1 < rms[1] < 1.0 and 0.1 < rms[2] < 1.0
+
+
+def test_sensor_file_sets_field_and_dip(tmp_path: Path, capsys):
+    (tmp_path / "s.toml").write_text("field_ut = 30.0\ndip_deg = 40.0\nhard_iron_ut = [0.0, 0.0, 0.0]\n"
+                                     "soft_iron_distortion = [[1, 0, 0], [0, 1, 0], [0, 0, 1]]\n")
+    assert main(["simulate", "static", "--duration", "30", "--sensor", str(tmp_path / "s.toml"),
+                 "--out", str(tmp_path / "r")]) == 0
+    run = read_run(tmp_path / "r")
+    mag = run.mag[["mx", "my", "mz"]].to_numpy()
+    assert abs(np.linalg.norm(mag, axis=1).mean() - 30.0) < 0.05
+    r_nb = quat_to_matrix(quats(run.attitude["truth"]))
+    m_n = np.einsum("nij,nj->ni", r_nb, mag).mean(axis=0)
+    assert abs(np.degrees(np.arctan2(m_n[2], np.hypot(m_n[0], m_n[1]))) - 40.0) < 0.1
+    assert run.meta["magnetic"] == {"declination_deg": 0.0, "dip_deg": 40.0, "field_uT": 30.0}
+    for bad, match in (("fieldut = 3", "unknown sensor field 'fieldut'"),
+                       ("field_ut = 'x'", "field_ut = 'x', expected a number"),
+                       ("hard_iron_ut = [1, 2]", "hard_iron_ut must be numbers of shape (3,)"),
+                       ("soft_iron_distortion = [[1, 2, 0], [0, 1, 0], [0, 0, 1]]", "symmetric")):
+        (tmp_path / "b.toml").write_text(bad + "\n")
+        assert main(["simulate", "fms", "--sensor", str(tmp_path / "b.toml"), "--out", str(tmp_path / "x")]) == 2
+        assert match in capsys.readouterr().err or pytest.fail(match)
+        assert not (tmp_path / "x").exists()
