@@ -9,7 +9,7 @@ constants so that callers and documentation share one source.
 from __future__ import annotations
 
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -173,24 +173,24 @@ def check_mag_units(df: pd.DataFrame, source: str) -> None:
         )
 
 
+def _validate_sensor(df: pd.DataFrame, columns: Sequence[str], source: str,
+                     check_units: Callable[[pd.DataFrame, str], None]) -> pd.DataFrame:
+    require_columns(df, columns, source)
+    df = drop_nan_rows(df, columns, source)
+    df = df.loc[:, list(columns)].astype(np.float64)
+    check_time(df, source)
+    check_units(df, source)
+    return df
+
+
 def validate_imu(df: pd.DataFrame, source: str) -> pd.DataFrame:
     """The checked imu table (columns in contract order, float64)."""
-    require_columns(df, IMU_COLUMNS, source)
-    df = drop_nan_rows(df, IMU_COLUMNS, source)
-    df = df.loc[:, list(IMU_COLUMNS)].astype(np.float64)
-    check_time(df, source)
-    check_imu_units(df, source)
-    return df
+    return _validate_sensor(df, IMU_COLUMNS, source, check_imu_units)
 
 
 def validate_mag(df: pd.DataFrame, source: str) -> pd.DataFrame:
     """The checked mag table."""
-    require_columns(df, MAG_COLUMNS, source)
-    df = drop_nan_rows(df, MAG_COLUMNS, source)
-    df = df.loc[:, list(MAG_COLUMNS)].astype(np.float64)
-    check_time(df, source)
-    check_mag_units(df, source)
-    return df
+    return _validate_sensor(df, MAG_COLUMNS, source, check_mag_units)
 
 
 def validate_attitude(df: pd.DataFrame, source: str) -> pd.DataFrame:
