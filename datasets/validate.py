@@ -31,9 +31,11 @@ GAP_FACTOR = 5.0
 #: More than this fraction of rows with NaN in a sensor table is an error;
 #: fewer are dropped with a warning.
 MAX_NAN_FRACTION = 0.01
-#: A gyro whose 99.9th-percentile rate exceeds this [rad/s] (1146 deg/s) is
-#: taken to be in deg/s: MEMS gyros of this class saturate well below it.
-GYRO_DEG_S_THRESHOLD_RAD_S = 20.0
+#: A gyro whose 99.9th-percentile rate exceeds this [rad/s] (2292 deg/s) is
+#: taken to be in deg/s: it is above the +-2000 deg/s full scale of most MEMS
+#: gyros. Real hand-held data come close: BROAD trial 07 (fast rotation)
+#: reaches 22 rad/s at the 99.9th percentile, 25.4 rad/s at most.
+GYRO_DEG_S_THRESHOLD_RAD_S = 40.0
 #: Median specific-force norm [m/s^2] inside which an accelerometer reads
 #: plausibly in m/s^2; a median within ``ACCEL_G_RANGE`` means the unit is g.
 ACCEL_M_S2_RANGE = (5.0, 20.0)

@@ -111,3 +111,13 @@ def test_real_broad_trial(broad_dir: Path, tmp_path: Path, trial: str):
     tilt, azimuth = rest_checks(run, rest)
     assert tilt < 2.0, tilt
     assert abs(azimuth) < 5.0, azimuth
+
+
+def test_every_broad_trial_imports(broad_dir: Path):
+    trials = sorted(broad_dir.glob("*.hdf5"))
+    for src in trials:
+        run = import_broad(src)  # warnings are errors under pytest: none expected
+        ref = run.attitude["reference"]
+        assert len(ref) == len(run.imu) == len(run.mag) == len(run.scored)
+        assert run.scored["scored"].mean() > 0.3, src.name
+        assert abs(run.sample_rate_hz - 285.714) < 0.01
