@@ -98,6 +98,39 @@ def cmd_info(args: argparse.Namespace) -> int:
     return 0
 
 
+def _smooth_run(run_dir: Path, calibration: str | None, params_file: str | None) -> tuple[Any, Path, str]:
+    from ahrsref.datasets.run import read_run, write_attitude
+    from ahrsref.smoother import load_params, smooth_attitude
+    from ahrsref.smoother.calibration_input import load_calibration
+
+    run = read_run(run_dir)
+    params = load_params(params_file)
+    cal_path = Path(calibration) if calibration else run_dir / "calibration.json"
+    cal = load_calibration(cal_path) if (calibration or cal_path.is_file()) else None
+    result = smooth_attitude(run, params, cal)
+    out = write_attitude(run_dir, "smoothed", result.table())
+    return result, out, str(cal_path) if cal is not None else "none"
+
+
+def _smooth_summary(result: Any, out: Path, cal: str) -> str:
+    import numpy as np
+
+    bias_deg_h = np.degrees(result.gyro_bias_rad_s.mean(axis=0)) * 3600
+    sig = np.degrees(np.median(result.sigma_rpy_rad, axis=0))
+    return (f"smooth: {result.keyframe_t_s.size} keyframes, {result.iterations} iterations, graph error "
+            f"{result.initial_error:.4g} -> {result.final_error:.4g}\n"
+            f"smooth: mean gyro bias ({bias_deg_h[0]:.1f}, {bias_deg_h[1]:.1f}, {bias_deg_h[2]:.1f}) deg/h; "
+            f"median sigma roll/pitch/yaw {sig[0]:.3f} / {sig[1]:.3f} / {sig[2]:.3f} deg; "
+            f"speed: {result.speed_source}; calibration: {cal}\n"
+            f"smooth: wrote {out}")
+
+
+def cmd_smooth(args: argparse.Namespace) -> int:
+    result, out, cal = _smooth_run(Path(args.run), args.calibration, args.params)
+    print(_smooth_summary(result, out, cal), file=sys.stderr)
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from ahrsref.datasets.run import read_run, write_run
     from ahrsref.datasets.simulate import simulate
@@ -110,8 +143,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
     run = read_run(run_dir)  # read back: the folder is valid by the contract
     print(_summary(run, run_dir))
     print("demo: simulated the paper's FMS run (condition I: heading +30 deg at 16 knots, 180 s).")
-    print("demo: calibrate, smooth and score are not in this version yet; the run folder above is "
-          "ready for them.")
+    result, smoothed, cal = _smooth_run(run_dir, None, None)
+    print(_smooth_summary(result, smoothed, cal))
+    print("demo: the magnetometer is not calibrated yet (calibrate is not in this version), so the "
+          "smoothed heading carries the simulated hard iron; score and report are not in this version.")
     return 0
 
 
@@ -171,6 +206,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("name", help="attitude table name (e.g. ekf, reference, truth)")
     p.add_argument("--out", required=True, help="file to write")
     p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser("smooth", parents=[common],
+                       help="smooth a run into attitude/smoothed (GTSAM attitude model)")
+    p.add_argument("run", help="run folder")
+    p.add_argument("--calibration", default=None,
+                   help="calibration JSON (default RUN/calibration.json when it exists)")
+    p.add_argument("--params", default=None, help="smoother parameters (TOML; fields of SmootherParams)")
+    p.set_defaults(func=cmd_smooth)
 
     p = sub.add_parser("info", parents=[common], help="check a run folder and summarise it")
     p.add_argument("run", help="run folder")

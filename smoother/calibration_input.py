@@ -1,0 +1,55 @@
+"""Read the calibration JSON of DESIGN.md as the smoother uses it."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ahrsref.errors import InputError
+
+
+def load_calibration(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """``{"mag": {"hard_iron_uT": [3], "soft_iron": [[3x3]]}, "gyro_bias_rad_s": [3]}``, checked.
+
+    Every part is optional; calibrated = soft_iron @ (raw - hard_iron).
+    """
+    src = Path(path)
+    try:
+        cal = json.loads(src.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError(f"{src}: calibration file not found") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"{src}: not valid JSON ({exc})") from None
+    if not isinstance(cal, dict):
+        raise InputError(f"{src}: expected a JSON object")
+
+    def arr(value: Any, shape: tuple[int, ...], name: str) -> list[Any]:
+        try:
+            a = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError):
+            a = np.zeros(0)
+        if a.shape != shape or not np.isfinite(a).all():
+            raise InputError(f"{src}: {name} must be finite numbers of shape {shape}")
+        out: list[Any] = a.tolist()
+        return out
+
+    out: dict[str, Any] = {}
+    mag = cal.get("mag")
+    if mag is not None:
+        if not isinstance(mag, dict):
+            raise InputError(f"{src}: 'mag' must be an object")
+        out["mag"] = {}
+        if "hard_iron_uT" in mag:
+            out["mag"]["hard_iron_uT"] = arr(mag["hard_iron_uT"], (3,), "mag.hard_iron_uT")
+        if "soft_iron" in mag:
+            soft = np.asarray(arr(mag["soft_iron"], (3, 3), "mag.soft_iron"))
+            if not np.allclose(soft, soft.T, atol=1e-9) or np.linalg.eigvalsh(soft).min() <= 0:
+                raise InputError(f"{src}: mag.soft_iron must be symmetric positive definite")
+            out["mag"]["soft_iron"] = soft.tolist()
+    if "gyro_bias_rad_s" in cal:
+        out["gyro_bias_rad_s"] = arr(cal["gyro_bias_rad_s"], (3,), "gyro_bias_rad_s")
+    return out

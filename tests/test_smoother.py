@@ -1,0 +1,117 @@
+"""Attitude-model smoother on simulated runs: accuracy, honest sigma, bias, determinism, bad input."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ahrsref.cli import main
+from ahrsref.datasets.run import Run, read_run, write_run
+from ahrsref.datasets.simulate import simulate
+from ahrsref.geometry import quat_to_euler_zyx, wrap_angle_deg
+from ahrsref.smoother import SmootherParams, smooth_attitude
+
+
+def true_calibration(run: Run) -> dict:
+    sim = run.meta["simulation"]
+    return {"mag": {"hard_iron_uT": sim["hard_iron_uT"], "soft_iron": sim["soft_iron"]}}
+
+
+def errors_deg(q_est: np.ndarray, run: Run) -> np.ndarray:
+    """(N, 3) roll, pitch, yaw error [deg] (Euler differences, wrapped)."""
+    q_true = run.attitude["truth"][["qw", "qx", "qy", "qz"]].to_numpy()
+    d = wrap_angle_deg(np.degrees(quat_to_euler_zyx(q_est) - quat_to_euler_zyx(q_true)))
+    return d[:, ::-1]
+
+
+@pytest.mark.parametrize(("profile", "condition"), [("fms", "I"), ("fms", "II"), ("static", "I"),
+                                                    ("kinematic", "I")])
+def test_accuracy_and_coverage(profile: str, condition: str):
+    run = simulate(profile, seed=21, condition=condition).run
+    res = smooth_attitude(run, calibration=true_calibration(run))
+    err = errors_deg(res.q_nb_wxyz, run)
+    rms = np.sqrt(np.mean(err**2, axis=0))
+    assert rms[0] <= 0.1 and rms[1] <= 0.1, rms
+    assert rms[2] <= 0.5, rms
+    coverage = np.mean(np.abs(err) <= 3 * np.degrees(res.sigma_rpy_rad), axis=0)
+    assert (coverage >= 0.95).all(), coverage
+    assert np.allclose(np.linalg.norm(res.q_nb_wxyz, axis=1), 1.0)
+
+
+def test_static_recovers_gyro_bias_within_3_sigma():
+    sim = simulate("static", seed=8)
+    res = smooth_attitude(sim.run, calibration=true_calibration(sim.run))
+    # the gyro-only model cannot tell the Earth rate from bias: compare with their sum
+    truth = sim.gyro_bias_rad_s + sim.earth_rate_b_rad_s
+    mid = slice(3000, 27000)
+    z = np.abs(res.gyro_bias_rad_s[mid] - truth[mid]) / res.gyro_bias_sigma_rad_s[mid]
+    assert np.mean(z <= 3.0) > 0.95, np.mean(z <= 3.0)
+    err_deg_h = np.degrees(np.abs(res.gyro_bias_rad_s[mid] - truth[mid]).mean(axis=0)) * 3600
+    assert (err_deg_h < 20.0).all(), err_deg_h  # truth is about 100 deg/h per axis
+
+
+def test_magnetometer_errors_stay_out_of_tilt():
+    """Uncalibrated hard iron ruins heading but not roll and pitch (heading-only factor)."""
+    run = simulate("fms", seed=5).run
+    err = errors_deg(smooth_attitude(run).q_nb_wxyz, run)
+    rms = np.sqrt(np.mean(err**2, axis=0))
+    assert rms[2] > 3.0  # the hard iron is really there
+    assert rms[0] < 0.15 and rms[1] < 0.15, rms
+
+
+def test_same_input_same_output():
+    run = simulate("fms", seed=2, duration_s=30).run
+    a = smooth_attitude(run, SmootherParams()).table()
+    b = smooth_attitude(run, SmootherParams()).table()
+    assert a.equals(b)
+
+
+def test_cli_smooth_writes_smoothed_and_uses_run_calibration(tmp_path: Path):
+    run = simulate("fms", seed=4, duration_s=60).run
+    d = write_run(run, tmp_path / "run")
+    (d / "calibration.json").write_text(json.dumps(true_calibration(run)))
+    assert main(["smooth", str(d), "-q"]) == 0
+    back = read_run(d)
+    sm = back.attitude["smoothed"]
+    assert {"sigma_roll", "sigma_pitch", "sigma_yaw", "bias_gx"} <= set(sm.columns)
+    err = errors_deg(sm[["qw", "qx", "qy", "qz"]].to_numpy(), back)
+    assert np.sqrt(np.mean(err[:, 2] ** 2)) < 0.5
+
+
+@pytest.mark.parametrize(
+    ("setup", "match"),
+    [
+        (lambda d: (d / "mag.parquet").unlink(), "no magnetometer"),
+        (lambda d: (d / "calibration.json").write_text('{"mag": {"hard_iron_uT": [1, 2]}}'),
+         r"mag.hard_iron_uT must be finite numbers of shape \(3,\)"),
+        (lambda d: (d / "calibration.json").write_text("{oops"), "calibration.json: not valid JSON"),
+        (lambda d: (d / "p.toml").write_text("keyframe_rate = 5\n"), "unknown smoother parameter 'keyframe_rate'"),
+    ],
+)
+def test_smooth_bad_input_exit_2(tmp_path: Path, setup, match: str, capsys):
+    d = write_run(simulate("fms", seed=1, duration_s=10).run, tmp_path / "run")
+    setup(d)
+    args = ["smooth", str(d)] + (["--params", str(d / "p.toml")] if (d / "p.toml").exists() else [])
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    import re
+
+    assert len(err) == 1 and re.search(match, err[0]), err
+    assert not (d / "attitude" / "smoothed.parquet").exists()
+
+
+def test_triad_initial_attitude():
+    from ahrsref.geometry import quat_from_euler_zyx, quat_to_matrix
+    from ahrsref.smoother.attitude import _triad
+
+    r_nb = quat_to_matrix(quat_from_euler_zyx(2.5, 0.3, -0.7))
+    m_n = np.array([20.0, 0.0, 40.0])
+    down_b = r_nb.T @ np.array([0.0, 0.0, 1.0])
+    np.testing.assert_allclose(_triad(down_b, r_nb.T @ m_n, 0.0), r_nb, atol=1e-12)
+    # declination: magnetic north 10 deg east of true north
+    rz = quat_to_matrix(quat_from_euler_zyx(np.radians(10.0), 0.0, 0.0))
+    m_true = rz @ m_n
+    np.testing.assert_allclose(_triad(down_b, r_nb.T @ m_true, np.radians(10.0)), r_nb, atol=1e-12)
