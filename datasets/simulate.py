@@ -51,7 +51,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-import tomllib
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -60,6 +59,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from ahrsref.config import read_toml
 from ahrsref.datasets.run import Run
 from ahrsref.errors import InputError
 from ahrsref.geometry import (
@@ -158,12 +158,7 @@ def load_sensor_model(path: str | os.PathLike[str]) -> SensorModel:
     ``hard_iron_ut = [0.0, 0.0, 0.0]``, ``earth_rate = false``.
     """
     src = Path(path)
-    try:
-        spec = tomllib.loads(src.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError(f"{src}: sensor file not found") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(f"{src}: not valid TOML ({exc})") from None
+    spec = read_toml(src, "sensor")
     known = {f.name: f for f in dataclasses.fields(SensorModel)}
     values: dict[str, Any] = {}
     for key, val in spec.items():

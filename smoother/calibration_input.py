@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ahrsref.config import read_json_object
 from ahrsref.errors import InputError
 
 
@@ -18,14 +18,7 @@ def load_calibration(path: str | os.PathLike[str]) -> dict[str, Any]:
     Every part is optional; calibrated = soft_iron @ (raw - hard_iron).
     """
     src = Path(path)
-    try:
-        cal = json.loads(src.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError(f"{src}: calibration file not found") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(f"{src}: not valid JSON ({exc})") from None
-    if not isinstance(cal, dict):
-        raise InputError(f"{src}: expected a JSON object")
+    cal = read_json_object(src, "calibration")
 
     def arr(value: Any, shape: tuple[int, ...], name: str) -> list[Any]:
         try:

@@ -5,10 +5,10 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
+from ahrsref.config import read_toml
 from ahrsref.errors import InputError
 
 
@@ -64,12 +64,7 @@ def load_params(path: str | os.PathLike[str] | None) -> SmootherParams:
     if path is None:
         return SmootherParams()
     src = Path(path)
-    try:
-        spec = tomllib.loads(src.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError(f"{src}: params file not found") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(f"{src}: not valid TOML ({exc})") from None
+    spec = read_toml(src, "params")
     known = {f.name for f in dataclasses.fields(SmootherParams)}
     values: dict[str, float | int | bool] = {}
     for key, val in spec.items():
