@@ -93,8 +93,11 @@ class SmootherResult:
         })
 
 
-def _segment_rotations(omega: np.ndarray, dt: np.ndarray, kf: np.ndarray) -> np.ndarray:
-    """Per sample j, the rotation from keyframe k(j)'s body to sample j's body, integrated.
+def _segment_rotations(omega: np.ndarray, dt: np.ndarray, kf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Gyro-integrated rotations inside keyframe intervals.
+
+    Returns (N, 4): per sample j, keyframe k(j)'s body -> sample j's body; and
+    (K - 1, 4): each whole interval, keyframe k -> keyframe k + 1.
 
     Vectorised over keyframe intervals: the loop runs over the position inside
     an interval (a few tens of steps), not over samples.
@@ -111,16 +114,13 @@ def _segment_rotations(omega: np.ndarray, dt: np.ndarray, kf: np.ndarray) -> np.
         idx = starts[live] + m
         cur[live] = quat_multiply(cur[live], dq[idx - 1])
         out[idx] = cur[live]
-    return out
+    last = kf[1:] - 1
+    return out, quat_multiply(out[last], dq[last])
 
 
 def _chain(omega: np.ndarray, dt: np.ndarray, kf: np.ndarray, bias: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Dead-reckoned attitude (N, 4) relative to the first sample, and per keyframe (K, 4)."""
-    seg = _segment_rotations(omega - bias, dt, kf)
-    dq = quat_from_rotvec((omega - bias) * dt[:, None])
-    # rotation over a whole interval: segment rotation at its last sample times its step
-    last = kf[1:] - 1
-    whole = quat_multiply(seg[last], dq[last])
+    seg, whole = _segment_rotations(omega - bias, dt, kf)
     q_kf = np.empty((kf.size, 4))
     q_kf[0] = (1.0, 0.0, 0.0, 0.0)
     qk = np.array([1.0, 0.0, 0.0, 0.0])
@@ -271,7 +271,6 @@ def smooth_attitude(run: Run, params: SmootherParams | None = None,
             X(k), up_ref,
             gtsam.noiseModel.Robust.Create(huber, gtsam.noiseModel.Isotropic.Sigma(2, float(sig_g[k]))),
             gtsam.Unit3(f_avg_b[k])))
-    n_base = graph.size()
 
     values = gtsam.Values()
     r_init = quat_to_matrix(q_init)
@@ -286,9 +285,7 @@ def smooth_attitude(run: Run, params: SmootherParams | None = None,
     initial_error = final_error = float("nan")
     down_b = -f_avg_b
     for solve in range(2):
-        g2 = gtsam.NonlinearFactorGraph(graph) if solve else graph
-        if solve:
-            g2.resize(n_base)
+        g2 = gtsam.NonlinearFactorGraph(graph)  # the base graph plus this solve's heading factors
         for k in range(kf.size):
             d = down_b[k] / np.linalg.norm(down_b[k])
             m_h = m_avg_b[k] - (m_avg_b[k] @ d) * d
@@ -320,10 +317,9 @@ def smooth_attitude(run: Run, params: SmootherParams | None = None,
     # dense output: bias-corrected gyro forward from each keyframe, end mismatch spread linearly
     owner = np.minimum(np.searchsorted(kf, np.arange(n), side="right") - 1, kf.size - 2)
     omega_c = omega - bias_kf[owner]
-    seg = _segment_rotations(omega_c, dt, kf)
+    seg, whole = _segment_rotations(omega_c, dt, kf)
     q_fwd = quat_multiply(q_kf[owner], seg)
-    last = kf[1:] - 1
-    q_end = quat_multiply(q_fwd[last], quat_from_rotvec(omega_c[last] * dt[last, None]))
+    q_end = quat_multiply(q_kf[:-1], whole)
     mismatch = quat_to_rotvec(quat_multiply(quat_conjugate(q_end), q_kf[1:]))
     frac = (t - t_kf[owner]) / (t_kf[owner + 1] - t_kf[owner])
     q_out = quat_normalize(quat_multiply(q_fwd, quat_from_rotvec(mismatch[owner] * frac[:, None])))
