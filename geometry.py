@@ -103,27 +103,27 @@ def matrix_to_quat(r: ArrayLike) -> FloatArray:
     diag = np.stack([m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]], axis=1)
     choice = np.argmax(np.concatenate([tr[:, None], diag], axis=1), axis=1)
     q = np.empty((m.shape[0], 4))
-    # case 0: trace largest
-    s = np.sqrt(np.maximum(1.0 + tr, 0.0)) * 2.0
-    c0 = np.stack(
-        [0.25 * s, (m[:, 2, 1] - m[:, 1, 2]) / s, (m[:, 0, 2] - m[:, 2, 0]) / s,
-         (m[:, 1, 0] - m[:, 0, 1]) / s], axis=1)
-    s1 = np.sqrt(np.maximum(1.0 + m[:, 0, 0] - m[:, 1, 1] - m[:, 2, 2], 0.0)) * 2.0
-    c1 = np.stack(
-        [(m[:, 2, 1] - m[:, 1, 2]) / s1, 0.25 * s1, (m[:, 0, 1] + m[:, 1, 0]) / s1,
-         (m[:, 0, 2] + m[:, 2, 0]) / s1], axis=1)
-    s2 = np.sqrt(np.maximum(1.0 + m[:, 1, 1] - m[:, 0, 0] - m[:, 2, 2], 0.0)) * 2.0
-    c2 = np.stack(
-        [(m[:, 0, 2] - m[:, 2, 0]) / s2, (m[:, 0, 1] + m[:, 1, 0]) / s2, 0.25 * s2,
-         (m[:, 1, 2] + m[:, 2, 1]) / s2], axis=1)
-    s3 = np.sqrt(np.maximum(1.0 + m[:, 2, 2] - m[:, 0, 0] - m[:, 1, 1], 0.0)) * 2.0
-    c3 = np.stack(
-        [(m[:, 1, 0] - m[:, 0, 1]) / s3, (m[:, 0, 2] + m[:, 2, 0]) / s3,
-         (m[:, 1, 2] + m[:, 2, 1]) / s3, 0.25 * s3], axis=1)
+    # the four candidates of Shepperd's method (each is finite where it is chosen)
     with np.errstate(divide="ignore", invalid="ignore"):
-        for k, cand in enumerate((c0, c1, c2, c3)):
-            sel = choice == k
-            q[sel] = cand[sel]
+        s = np.sqrt(np.maximum(1.0 + tr, 0.0)) * 2.0
+        c0 = np.stack(
+            [0.25 * s, (m[:, 2, 1] - m[:, 1, 2]) / s, (m[:, 0, 2] - m[:, 2, 0]) / s,
+             (m[:, 1, 0] - m[:, 0, 1]) / s], axis=1)
+        s1 = np.sqrt(np.maximum(1.0 + m[:, 0, 0] - m[:, 1, 1] - m[:, 2, 2], 0.0)) * 2.0
+        c1 = np.stack(
+            [(m[:, 2, 1] - m[:, 1, 2]) / s1, 0.25 * s1, (m[:, 0, 1] + m[:, 1, 0]) / s1,
+             (m[:, 0, 2] + m[:, 2, 0]) / s1], axis=1)
+        s2 = np.sqrt(np.maximum(1.0 + m[:, 1, 1] - m[:, 0, 0] - m[:, 2, 2], 0.0)) * 2.0
+        c2 = np.stack(
+            [(m[:, 0, 2] - m[:, 2, 0]) / s2, (m[:, 0, 1] + m[:, 1, 0]) / s2, 0.25 * s2,
+             (m[:, 1, 2] + m[:, 2, 1]) / s2], axis=1)
+        s3 = np.sqrt(np.maximum(1.0 + m[:, 2, 2] - m[:, 0, 0] - m[:, 1, 1], 0.0)) * 2.0
+        c3 = np.stack(
+            [(m[:, 1, 0] - m[:, 0, 1]) / s3, (m[:, 0, 2] + m[:, 2, 0]) / s3,
+             (m[:, 1, 2] + m[:, 2, 1]) / s3, 0.25 * s3], axis=1)
+    for k, cand in enumerate((c0, c1, c2, c3)):
+        sel = choice == k
+        q[sel] = cand[sel]
     return quat_normalize(q.reshape((*batch, 4)))
 
 

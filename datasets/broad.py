@@ -78,6 +78,9 @@ def import_broad(path: str | os.PathLike[str]) -> Run:
         "body_frame": "sensor",
         "sample_rate_hz": fs,
         "heading_reference": "magnetic",
+        # measured: integrating sample k over [t_k-1, t_k] (as VQF, by BROAD's
+        # authors, does) matches the optical reference; [t_k, t_k+1] lags it
+        "gyro_sample_covers": "previous_interval",
         "source": {"format": "broad", "file": src.name, "info": info},
     }
     run = Run(imu=imu, meta=meta, mag=mag_df, attitude={"reference": ref}, scored=scored)

@@ -31,7 +31,7 @@ leaves out the Coriolis term (``2 Omega x v`` < 0.15 mg at 16 knots).
 Sensor model (`SensorModel`, defaults from the paper's Table 1 where it gives
 a figure: gyro drift 100 deg/h, accelerometer bias 1 mg, 100 Hz):
 
-    gyro_k  = omega_b(t_k + dt/2) + R_nb^T omega_ie_n + b_g(t_k) + w_g,  w_g ~ N(0, N_g^2 fs)
+    gyro_k  = (I + E) (omega_b(t_k + dt/2) + R_nb^T omega_ie_n) + b_g(t_k) + w_g,  w_g ~ N(0, N_g^2 fs)
     b_g     = b_g0 + random walk of density K_g,   b_g0 ~ N(0, sigma_bg^2) per axis
     accel_k = f_b(t_k) + b_a + w_a,               b_a ~ N(0, sigma_ba^2) per axis
     mag_k   = A @ (R_nb^T m_n) + h + w_m           (raw; calibrated = A^-1 @ (raw - h))
@@ -93,6 +93,9 @@ class SensorModel:
         gyro_bias_rw_rad_s_rts: gyro bias random-walk density K_g
             [rad/s/sqrt(s)]; after T seconds the bias has moved K_g sqrt(T).
             Default 2e-6 (about 5 deg/h in 180 s, 25 deg/h in 1 h).
+        gyro_scale_misalignment: 3x3 E of the gyro's scale-factor (diagonal)
+            and axis-misalignment (off-diagonal) errors: the gyro reads
+            (I + E) omega. Default zero.
         accel_noise_m_s2_rthz: accelerometer white-noise density
             [m/s^2/sqrt(Hz)]. Default 1e-3 (about 100 ug/sqrt(Hz)).
         accel_bias_m_s2: per-axis sigma of the constant accelerometer bias
@@ -118,6 +121,8 @@ class SensorModel:
     gyro_noise_rad_s_rthz: float = 1.7e-4
     gyro_bias_rad_s: float = 100.0 * _DEG_H
     gyro_bias_rw_rad_s_rts: float = 2e-6
+    gyro_scale_misalignment: tuple[tuple[float, float, float], ...] = (
+        (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
     accel_noise_m_s2_rthz: float = 1e-3
     accel_bias_m_s2: float = 1e-3 * G0_M_S2
     mag_noise_ut_rthz: float = 0.02
@@ -459,6 +464,7 @@ def simulate(profile: str, seed: int = 0, duration_s: float | None = None,
     b_g0 = rng.normal(0.0, sensor.gyro_bias_rad_s, 3)
     b_a = rng.normal(0.0, sensor.accel_bias_m_s2, 3)
     a_soft = np.asarray(sensor.soft_iron_distortion, dtype=np.float64)
+    gyro_scale = np.eye(3) + np.asarray(sensor.gyro_scale_misalignment, dtype=np.float64)
     h_hard = np.asarray(sensor.hard_iron_ut, dtype=np.float64)
     m_n = sensor.field_n_ut()
     w_ie_n = sensor.earth_rate_n_rad_s()
@@ -491,7 +497,7 @@ def simulate(profile: str, seed: int = 0, duration_s: float | None = None,
         steps[0] = 0.0 if i0 == 0 else steps[0]
         bias = bias_state + np.cumsum(steps, axis=0)
         bias_state = bias[-1]
-        gyro = omega_m + wie_b + bias + rng.normal(0.0, sig_g, (t.size, 3))
+        gyro = (omega_m + wie_b) @ gyro_scale.T + bias + rng.normal(0.0, sig_g, (t.size, 3))
         acc = f_b + b_a + rng.normal(0.0, sig_a, (t.size, 3))
         m_b = np.einsum("nji,j->ni", r_nb, m_n)
         mag = m_b @ a_soft.T + h_hard + rng.normal(0.0, sig_m, (t.size, 3))

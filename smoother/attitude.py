@@ -4,11 +4,13 @@ Graph (GTSAM, built-in factors only: Python factors are slow inside GTSAM's
 optimisers, see ../shared/GTSAM_NOTES.md):
 
 * ``X(k)``: ``Rot3`` R_nb at keyframe k (about ``keyframe_rate_hz``);
-  ``B(k)``: gyro bias, a plain 3-vector.
-* ``AHRSFactor(X(k), X(k+1), B(k), pim)`` over the gyro samples between the
+  ``B(i)``: gyro bias, a plain 3-vector, one per ``bias_interval_s``.
+* ``AHRSFactor(X(k), X(k+1), B(i(k)), pim)`` over the gyro samples between the
   keyframes (``PreintegratedAhrsMeasurements``); ``BetweenFactorVector`` for the
-  bias random walk; a weak prior on ``B(0)``.
-* gravity: ``AttitudeFactorRot3(X(k), nRef=(0, 0, -1), bMeasured=f_k)`` where
+  bias random walk between bias states; a weak prior on ``B(0)``.
+* gravity: ``MagFactor1(X(k), measured=f_k, scale=|f_k|, direction=(0, 0, -1))``
+  (it predicts ``R_nb^T scale direction``: a 3-D residual that, unlike
+  ``AttitudeFactorRot3``'s sin-like one, punishes an upside-down solution) where
   ``f_k`` is the specific force (less ``omega x v_b + du/dt e_x`` when a
   forward speed ``u`` is known: the vehicle is assumed not to slip sideways)
   averaged over a centred window after rotating every sample into keyframe k's
@@ -21,7 +23,12 @@ optimisers, see ../shared/GTSAM_NOTES.md):
   (MagFactor1's 3-D residual lets them in).
 
 The down direction used for the projection comes from the accelerometer
-average in a first solve and from that solve's attitude in a second.
+average. Gyro scale factor and misalignment: a 3x3 correction
+``omega_true = (I + E) omega_raw - bias`` is fitted between solves
+(``gyro_scale_rounds``) by regressing the solution's keyframe-to-keyframe
+rotation, less the bias-corrected gyro's, on the rate integral; the gyro
+factors carry extra noise proportional to the rate (``gyro_scale_error``),
+which lets the solution depart from a mis-scaled gyro so E can be seen.
 Dense output: the bias-corrected gyro integrated forward from each keyframe,
 with the small mismatch at the next keyframe spread linearly over the interval.
 Per-sample sigma: marginal covariance of each keyframe mapped to roll, pitch,
@@ -30,14 +37,16 @@ yaw, interpolated linearly between keyframes.
 
 from __future__ import annotations
 
+import itertools
 import math
-from dataclasses import dataclass
+import warnings
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from ahrsref.datasets.run import Run
-from ahrsref.errors import InputError
+from ahrsref.errors import AhrsrefWarning, InputError
 from ahrsref.geometry import (
     G0_M_S2,
     matrix_to_quat,
@@ -52,6 +61,9 @@ from ahrsref.geometry import (
 )
 from ahrsref.progress import progress
 from ahrsref.smoother.params import SmootherParams
+
+#: Most keyframes one window may hold (see `smooth_attitude`).
+MAX_WINDOW_KEYFRAMES = 50_000
 
 
 @dataclass
@@ -68,6 +80,11 @@ class SmootherResult:
         keyframe_t_s: (K,) keyframe times [s].
         iterations: optimiser iterations; initial_error, final_error: graph errors.
         speed_source: where the centripetal correction's speed came from, or "none".
+        hard_iron_ut, field_n_ut: (3,) residual hard iron and nav-frame field
+            fitted by ``hard_iron_rounds`` (NaN when not fitted).
+        gyro_matrix: (3, 3) gyro correction (I + E) fitted by ``gyro_scale_rounds``.
+        lever_arm_m: (3,) lever arm fitted by ``lever_arm_rounds`` (zero when not fitted).
+        For a run solved in parts, these four come from the longest part.
     """
 
     t_s: np.ndarray
@@ -80,6 +97,10 @@ class SmootherResult:
     initial_error: float
     final_error: float
     speed_source: str
+    hard_iron_ut: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    field_n_ut: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    gyro_matrix: np.ndarray = field(default_factory=lambda: np.eye(3))
+    lever_arm_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     def table(self) -> Any:
         """The ``attitude/smoothed`` table (with bias columns ``bias_gx..`` [rad/s])."""
@@ -121,16 +142,66 @@ def _segment_rotations(omega: np.ndarray, dt: np.ndarray, kf: np.ndarray) -> tup
 def _chain(omega: np.ndarray, dt: np.ndarray, kf: np.ndarray, bias: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Dead-reckoned attitude (N, 4) relative to the first sample, and per keyframe (K, 4)."""
     seg, whole = _segment_rotations(omega - bias, dt, kf)
-    q_kf = np.empty((kf.size, 4))
-    q_kf[0] = (1.0, 0.0, 0.0, 0.0)
-    qk = np.array([1.0, 0.0, 0.0, 0.0])
-    for i in range(whole.shape[0]):
-        qk = quat_normalize(quat_multiply(qk, whole[i]))
-        q_kf[i + 1] = qk
+    q_kf = _running_product(whole)
     owner = np.searchsorted(kf, np.arange(omega.shape[0]), side="right") - 1
     owner = np.minimum(owner, kf.size - 1)
     q_all = quat_multiply(q_kf[owner], seg)
     return quat_normalize(q_all), q_kf
+
+
+def _running_product(steps: np.ndarray) -> np.ndarray:
+    """(K + 1, 4): identity, steps[0], steps[0] * steps[1], ... (Hamilton, normalised).
+
+    Sequential by nature; plain float arithmetic is about 20x faster here than
+    numpy on single quaternions.
+    """
+    out = np.empty((steps.shape[0] + 1, 4))
+    w, x, y, z = 1.0, 0.0, 0.0, 0.0
+    out[0] = (w, x, y, z)
+    for i, (bw, bx, by, bz) in enumerate(steps.tolist(), start=1):
+        w, x, y, z = (w * bw - x * bx - y * by - z * bz, w * bx + x * bw + y * bz - z * by,
+                      w * by - x * bz + y * bw + z * bx, w * bz + x * by - y * bx + z * bw)
+        inv = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+        w, x, y, z = w * inv, x * inv, y * inv, z * inv
+        out[i] = (w, x, y, z)
+    return out
+
+
+def _complementary(q_meas: np.ndarray, steps: np.ndarray, gain: float, gate_rad: float) -> np.ndarray:
+    """A keyframe-rate complementary filter: the initial values of the graph.
+
+    ``q_k+1 = q_k * steps[k]``, then pulled toward ``q_meas[k+1]`` by ``gain`` of
+    the difference (by a tenth of that where the difference exceeds
+    ``gate_rad``, so a magnet near the sensor cannot drag it far).
+    """
+    out = np.empty_like(q_meas)
+    w, x, y, z = (float(v) for v in q_meas[0])
+    out[0] = (w, x, y, z)
+    meas = q_meas.tolist()
+    for i, (bw, bx, by, bz) in enumerate(steps.tolist(), start=1):
+        w, x, y, z = (w * bw - x * bx - y * by - z * bz, w * bx + x * bw + y * bz - z * by,
+                      w * by - x * bz + y * bw + z * bx, w * bz + x * by - y * bx + z * bw)
+        mw, mx, my, mz = meas[i]
+        # e = q^-1 * q_meas
+        ew = w * mw + x * mx + y * my + z * mz
+        ex = w * mx - x * mw - y * mz + z * my
+        ey = w * my + x * mz - y * mw - z * mx
+        ez = w * mz - x * my + y * mx - z * mw
+        if ew < 0.0:
+            ew, ex, ey, ez = -ew, -ex, -ey, -ez
+        s = math.sqrt(ex * ex + ey * ey + ez * ez)
+        angle = 2.0 * math.atan2(s, ew)
+        if s > 1e-12:
+            g = gain if angle < gate_rad else 0.1 * gain
+            half = 0.5 * g * angle
+            k = math.sin(half) / s
+            cw, cx, cy, cz = math.cos(half), ex * k, ey * k, ez * k
+            w, x, y, z = (w * cw - x * cx - y * cy - z * cz, w * cx + x * cw + y * cz - z * cy,
+                          w * cy - x * cz + y * cw + z * cx, w * cz + x * cy - y * cx + z * cw)
+        inv = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+        w, x, y, z = w * inv, x * inv, y * inv, z * inv
+        out[i] = (w, x, y, z)
+    return out
 
 
 def _window_mean(values_n: np.ndarray, t: np.ndarray, t_kf: np.ndarray, half_s: float) -> np.ndarray:
@@ -142,19 +213,28 @@ def _window_mean(values_n: np.ndarray, t: np.ndarray, t_kf: np.ndarray, half_s: 
     return (c[hi] - c[lo]) / (hi - lo)[:, None]
 
 
-def _triad(down_b: np.ndarray, mag_b: np.ndarray, declination_rad: float) -> np.ndarray:
-    """R_nb (3, 3) from the body-frame down direction and field."""
-    d = down_b / np.linalg.norm(down_b)
+def _triad_batch(down_b: np.ndarray, mag_b: np.ndarray, declination_rad: float) -> np.ndarray:
+    """R_nb (K, 3, 3) from body-frame down directions and fields (K, 3)."""
+    d = down_b / np.linalg.norm(down_b, axis=-1, keepdims=True)
     e = np.cross(d, mag_b)
-    if np.linalg.norm(e) < 1e-9:
-        e = np.cross(d, [1.0, 0.0, 0.0] if abs(d[0]) < 0.9 else [0.0, 1.0, 0.0])
-    e = e / np.linalg.norm(e)
+    # a field along down gives no heading: fall back to any horizontal axis
+    bad = np.linalg.norm(e, axis=-1) < 1e-9
+    if bad.any():
+        alt = np.where(np.abs(d[bad, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+        e[bad] = np.cross(d[bad], alt)
+    e = e / np.linalg.norm(e, axis=-1, keepdims=True)
     n = np.cross(e, d)
     # rows: the magnetic nav axes in body coordinates, so this maps v_b to v_n
-    r_nb_magnetic = np.vstack([n, e, d])
+    r_nb_magnetic = np.stack([n, e, d], axis=-2)
     c, s = math.cos(declination_rad), math.sin(declination_rad)
     rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    return rz @ r_nb_magnetic
+    return np.einsum("ij,...jk->...ik", rz, r_nb_magnetic)
+
+
+def _triad(down_b: np.ndarray, mag_b: np.ndarray, declination_rad: float) -> np.ndarray:
+    """R_nb (3, 3) from one body-frame down direction and field."""
+    return _triad_batch(np.asarray(down_b, dtype=np.float64)[None], np.asarray(mag_b, dtype=np.float64)[None],
+                        declination_rad)[0]
 
 
 def _speed(run: Run, t: np.ndarray,
@@ -187,22 +267,286 @@ def _euler_jacobian(q: np.ndarray) -> np.ndarray:
     return jac
 
 
+def _dense(q_kf: np.ndarray, omega: np.ndarray, dt: np.ndarray, kf: np.ndarray, t: np.ndarray,
+           bias_kf: np.ndarray) -> np.ndarray:
+    """Attitude (N, 4) at every sample: the bias-corrected gyro integrated forward
+    from each keyframe, its mismatch at the next keyframe spread linearly."""
+    owner = np.minimum(np.searchsorted(kf, np.arange(omega.shape[0]), side="right") - 1, kf.size - 2)
+    seg, whole = _segment_rotations(omega - bias_kf[owner], dt, kf)
+    q_fwd = quat_multiply(q_kf[owner], seg)
+    q_end = quat_multiply(q_kf[:-1], whole)
+    mismatch = quat_to_rotvec(quat_multiply(quat_conjugate(q_end), q_kf[1:]))
+    t_kf = t[kf]
+    frac = (t - t_kf[owner]) / (t_kf[owner + 1] - t_kf[owner])
+    q_out = quat_normalize(quat_multiply(q_fwd, quat_from_rotvec(mismatch[owner] * frac[:, None])))
+    q_out[kf] = q_kf
+    return q_out
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    out = np.zeros((*v.shape[:-1], 3, 3))
+    out[..., 0, 1], out[..., 0, 2], out[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+    out[..., 1, 0], out[..., 2, 0], out[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
+    return out
+
+
+def lever_arm_matrix(omega: np.ndarray, t: np.ndarray, smooth_s: float = 0.05) -> np.ndarray:
+    """(N, 3, 3) A with ``f_lever = A @ r``: ``omega x (omega x r) + alpha x r``.
+
+    ``alpha`` is the derivative of the gyro after a ``smooth_s`` moving mean.
+    """
+    fs = 1.0 / float(np.median(np.diff(t)))
+    width = max(1, round(smooth_s * fs))
+    kernel = np.ones(width) / width
+    om = np.column_stack([np.convolve(omega[:, i], kernel, mode="same") for i in range(3)])
+    alpha = np.gradient(om, t, axis=0)
+    s = _skew(om)
+    return s @ s + _skew(alpha)
+
+
+def fit_lever_arm(a: np.ndarray, resid: np.ndarray, prior_m: float, noise_m_s2: float = 1.0) -> np.ndarray:
+    """Lever arm r [m] (3,) with ``resid ~ A @ r``: least squares, zero-mean prior ``prior_m``."""
+    ata = np.einsum("nji,njk->ik", a, a) + np.eye(3) * (noise_m_s2 / prior_m) ** 2
+    atb = np.einsum("nji,nj->i", a, resid)
+    out: np.ndarray = np.linalg.solve(ata, atb)
+    return out
+
+
+def fit_hard_iron(r_nb: np.ndarray, m_b: np.ndarray, prior_ut: float, noise_ut: float = 1.0,
+                  iterations: int = 8) -> tuple[np.ndarray, np.ndarray, float]:
+    """Residual hard iron h and nav-frame field m_n from attitudes and fields.
+
+    Model ``m_b = R_nb^T m_n + h`` (linear in both), solved by iteratively
+    reweighted least squares with a Cauchy weight of scale ``noise_ut`` (so a
+    disturbed window barely counts) and a zero-mean prior of sigma
+    ``prior_ut`` on h (so little rotation cannot send h astray).
+    Returns (h (3,), m_n (3,), weighted residual RMS [uT]).
+    """
+    k = r_nb.shape[0]
+    a = np.zeros((k, 3, 6))
+    a[:, :, :3] = np.transpose(r_nb, (0, 2, 1))
+    a[:, :, 3:] = np.eye(3)
+    w = np.ones(k)
+    prior = np.zeros((6, 6))
+    prior[3:, 3:] = np.eye(3) * (noise_ut / prior_ut) ** 2
+    x = np.zeros(6)
+    for _ in range(iterations):
+        ata = np.einsum("k,kij,kil->jl", w, a, a) + prior * w.sum() / k
+        atb = np.einsum("k,kij,ki->j", w, a, m_b)
+        x = np.linalg.solve(ata, atb)
+        r = np.linalg.norm(m_b - np.einsum("kij,j->ki", a, x), axis=1)
+        w = 1.0 / (1.0 + (r / noise_ut) ** 2)
+    rms = float(np.sqrt(np.sum(w * r**2) / np.sum(w)))
+    return x[3:], x[:3], rms
+
+
+def initial_rest(t: np.ndarray, omega: np.ndarray, f_b: np.ndarray, params: SmootherParams) -> int:
+    """Number of samples of the rest span the run starts with (0 if none).
+
+    Rest: in every ``rest_window_s`` window the gyro's per-axis standard
+    deviation stays below ``rest_gyro_std_rad_s`` and the accelerometer's
+    below ``rest_accel_std_m_s2``; the span must last ``rest_min_s``.
+    """
+    fs = 1.0 / float(np.median(np.diff(t)))
+    w = max(2, round(params.rest_window_s * fs))
+    n_win = t.size // w
+    if n_win == 0:
+        return 0
+    g = omega[: n_win * w].reshape(n_win, w, 3).std(axis=1).max(axis=1)
+    a = f_b[: n_win * w].reshape(n_win, w, 3).std(axis=1).max(axis=1)
+    still = (g < params.rest_gyro_std_rad_s) & (a < params.rest_accel_std_m_s2)
+    first_moving = int(np.argmin(still)) if not still.all() else n_win
+    n_rest = first_moving * w
+    return n_rest if n_rest >= params.rest_min_s * fs else 0
+
+
+def check_accelerometer_sign(run: Run, f_b: np.ndarray, mag_b: np.ndarray) -> float:
+    """The measured dip [deg]; refuses a run whose accelerometer sign looks flipped.
+
+    The gravity factor cannot tell f from -f and neither can the gyro (both
+    obey the same kinematics); the field can: with down = -f / |f| the dip is
+    asin(m . down / |m|), and a flipped accelerometer flips its sign. Checked
+    against meta.json ``magnetic.dip_deg`` when the run has it.
+    """
+    down = -f_b / np.linalg.norm(f_b, axis=1, keepdims=True)
+    m = mag_b / np.linalg.norm(mag_b, axis=1, keepdims=True)
+    dip = float(np.degrees(np.arcsin(np.clip(np.median(np.sum(m * down, axis=1)), -1.0, 1.0))))
+    expected = (run.meta.get("magnetic") or {}).get("dip_deg")
+    if isinstance(expected, int | float) and abs(expected) > 10.0 and abs(dip) > 10.0 and dip * expected < 0:
+        raise InputError(
+            f"{run.name}: the accelerometer looks sign-flipped: the field dips {dip:+.0f} deg below the "
+            f"accelerometer's horizontal, meta.json magnetic.dip_deg says {expected:+.0f} deg; the "
+            "accelerometer must read the specific force (+9.81 m/s^2 along up at rest)")
+    return dip
+
+
+def gyro_covers(run: Run) -> str:
+    """Which interval a gyro sample describes (meta ``gyro_sample_covers``).
+
+    ``next_interval`` (the default; the simulator's): sample k is the rate over
+    [t_k, t_k+1]. ``previous_interval`` (BROAD, and filters that integrate each
+    sample as it arrives): over [t_k-1, t_k]. Getting it wrong lags the whole
+    attitude by one sample: 1.3 deg of inclination on BROAD's fast trial 07.
+    """
+    value = str(run.meta.get("gyro_sample_covers", "next_interval"))
+    if value not in ("next_interval", "previous_interval"):
+        raise InputError(
+            f"{run.name}: meta.json gyro_sample_covers = {value!r}, expected next_interval or previous_interval")
+    return value
+
+
+def _update_gyro_matrix(gyro_matrix: np.ndarray, omega: np.ndarray, dt: np.ndarray, kf: np.ndarray,
+                        bias_kf: np.ndarray, q_kf: np.ndarray, baseline_kf: int) -> np.ndarray:
+    """Least-squares update of the gyro correction matrix from a solution.
+
+    Over baselines of ``baseline_kf`` keyframes (long enough that the solution
+    there is anchored by gravity and field, not by the gyro alone):
+    y = log(R_k^T R_k+L) - log(gyro rotation k -> k+L, bias removed), x = the
+    rate integral; y = dE x is fitted over all baselines and the correction
+    becomes (I + dE) @ gyro_matrix. First order in the rotation over a
+    baseline: best for turns about one axis at a time.
+    """
+    owner = np.minimum(np.searchsorted(kf, np.arange(omega.shape[0]), side="right") - 1, kf.size - 2)
+    _, whole = _segment_rotations(omega - bias_kf[owner], dt, kf)
+    gyro_q = _running_product(whole)  # gyro attitude at each keyframe, relative to the first
+    lag = max(1, min(baseline_kf, kf.size - 1))
+    gyro_rel = quat_multiply(quat_conjugate(gyro_q[:-lag]), gyro_q[lag:])
+    solved = quat_multiply(quat_conjugate(q_kf[:-lag]), q_kf[lag:])
+    y = quat_to_rotvec(solved) - quat_to_rotvec(gyro_rel)
+    c = np.vstack([np.zeros((1, 3)), np.cumsum((omega - bias_kf[owner]) * dt[:, None], axis=0)])
+    x = c[kf[lag:]] - c[kf[:-lag]]
+    # keep baselines whose rotation is small enough for the first-order model
+    ok = np.linalg.norm(quat_to_rotvec(gyro_rel), axis=1) < 2.5
+    xx = x[ok].T @ x[ok]
+    if not ok.any() or np.linalg.cond(xx) > 1e8:  # motion about too few axes: E not observable
+        return gyro_matrix
+    d_e = (y[ok].T @ x[ok]) @ np.linalg.inv(xx)
+    return (np.eye(3) + d_e) @ gyro_matrix
+
+
+def _slice_run(run: Run, i0: int, i1: int) -> Run:
+    """The part of ``run`` between IMU samples i0 (included) and i1 (excluded)."""
+    t = run.t_s
+    lo, hi = t[i0], t[i1 - 1]
+
+    def part(df: Any) -> Any:
+        tt = df["t"].to_numpy()
+        a, b = np.searchsorted(tt, [lo - 1.0, hi + 1.0])  # a margin for interpolation
+        return df.iloc[a:b].reset_index(drop=True)
+
+    return Run(imu=run.imu.iloc[i0:i1].reset_index(drop=True), meta=run.meta,
+               mag=None if run.mag is None else part(run.mag),
+               aiding={k: part(v) for k, v in run.aiding.items()})
+
+
+def _nan_result(t: np.ndarray) -> SmootherResult:
+    nan3 = np.full((t.size, 3), np.nan)
+    return SmootherResult(t_s=t, q_nb_wxyz=np.full((t.size, 4), np.nan), sigma_rpy_rad=nan3,
+                          gyro_bias_rad_s=nan3, gyro_bias_sigma_rad_s=nan3, keyframe_t_s=np.zeros(0),
+                          iterations=0, initial_error=0.0, final_error=0.0, speed_source="none")
+
+
+def _concat(parts: list[tuple[SmootherResult, int, int]], t: np.ndarray) -> SmootherResult:
+    """Join (result, first, last) pieces: rows first..last-1 of each result, in order."""
+    def cat(name: str) -> np.ndarray:
+        return np.concatenate([getattr(r, name)[a:b] for r, a, b in parts])
+
+    out = SmootherResult(
+        t_s=t, q_nb_wxyz=cat("q_nb_wxyz"), sigma_rpy_rad=cat("sigma_rpy_rad"),
+        gyro_bias_rad_s=cat("gyro_bias_rad_s"), gyro_bias_sigma_rad_s=cat("gyro_bias_sigma_rad_s"),
+        keyframe_t_s=np.concatenate([r.keyframe_t_s[(r.keyframe_t_s >= r.t_s[a]) & (r.keyframe_t_s <= r.t_s[b - 1])]
+                                     for r, a, b in parts]),
+        iterations=sum(r.iterations for r, _, _ in parts),
+        initial_error=sum(r.initial_error for r, _, _ in parts),
+        final_error=sum(r.final_error for r, _, _ in parts),
+        speed_source=next((r.speed_source for r, _, _ in parts if r.speed_source != "none"), "none"))
+    longest = max(parts, key=lambda p: p[2] - p[1])[0]
+    out.hard_iron_ut, out.field_n_ut = longest.hard_iron_ut, longest.field_n_ut
+    out.gyro_matrix, out.lever_arm_m = longest.gyro_matrix, longest.lever_arm_m
+    if out.q_nb_wxyz.shape[0] != t.size:  # pragma: no cover - a bug, not a user error
+        raise AssertionError("stitched result does not cover the run")
+    return out
+
+
 def smooth_attitude(run: Run, params: SmootherParams | None = None,
                     calibration: dict[str, Any] | None = None) -> SmootherResult:
-    """Smooth ``run`` with the attitude model; never reads an attitude table."""
-    import gtsam
-    from gtsam.symbol_shorthand import B, X
+    """Smooth ``run`` with the attitude model; never reads an attitude table.
 
+    The run is split at gaps longer than ``gap_split_s`` (each part solved on
+    its own: no factor bridges missing data), and parts longer than
+    ``window_s`` are solved in windows overlapping by ``window_overlap_s``,
+    stitched at the middle of each overlap (memory stays bounded, cost linear).
+    Parts too short to smooth are left NaN, with a warning.
+    """
     params = params or SmootherParams()
     if run.mag is None:
         raise InputError(f"{run.name}: no magnetometer (mag.parquet): the attitude model needs it for heading")
     t = run.t_s
-    n = t.size
-    fs = run.sample_rate_hz
     if run.duration_s < 2.0 / params.keyframe_rate_hz:
         raise InputError(f"{run.name}: {run.duration_s:.3f} s of data is too short to smooth")
-    omega = run.omega_b_rad_s.copy()
-    f_b = run.f_b_m_s2.copy()
+    cuts = np.flatnonzero(np.diff(t) > params.gap_split_s) + 1
+    bounds = np.concatenate([[0], cuts, [t.size]])
+    if cuts.size:
+        listed = ", ".join(f"{t[c - 1]:.2f}-{t[c]:.2f} s" for c in cuts[:5])
+        warnings.warn(f"{run.name}: {cuts.size} gap(s) longer than {params.gap_split_s:g} s ({listed}); "
+                      "smoothed as separate parts", AhrsrefWarning, stacklevel=2)
+    parts: list[tuple[SmootherResult, int, int]] = []
+    # GTSAM's default (COLAMD) ordering, which Marginals uses, overflows the
+    # stack near 120k variables (a segfault, GTSAM_NOTES pitfall 6): cap a window
+    window_s = min(params.window_s, MAX_WINDOW_KEYFRAMES / params.keyframe_rate_hz)
+    overlap_s = min(params.window_overlap_s, 0.25 * window_s)
+    windows: list[tuple[int, int, tuple[int, int] | None]] = []
+    for a, b in itertools.pairwise(bounds):
+        span = t[b - 1] - t[a]
+        if span < 2.0 / params.keyframe_rate_hz or b - a < 4:
+            windows.append((a, b, None))
+            continue
+        if span <= window_s:
+            windows.append((a, b, (a, b)))
+            continue
+        # windows [s0, s1) overlapping; each keeps the rows between overlap midpoints
+        starts = np.arange(t[a], t[b - 1], window_s - overlap_s)
+        idx = [int(np.searchsorted(t, s0, side="left")) for s0 in starts]
+        ends = [int(np.searchsorted(t, s0 + window_s, side="left")) for s0 in starts]
+        idx = [max(i, a) for i in idx]
+        ends = [min(e, b) for e in ends]
+        keep = [a] + [int(np.searchsorted(t, 0.5 * (t[i1] + t[e0 - 1]))) for i1, e0 in zip(idx[1:], ends[:-1],
+                                                                                             strict=True)] + [b]
+        for w, (s0, e0) in enumerate(zip(idx, ends, strict=True)):
+            if keep[w] < keep[w + 1]:
+                windows.append((keep[w], keep[w + 1], (s0, e0)))
+            if e0 >= b:
+                break
+    bias_prev: np.ndarray | None = None
+    for a, b, solve_span in progress(windows, "smooth: windows", total=len(windows), unit="window"):
+        if solve_span is None:
+            warnings.warn(f"{run.name}: {t[b - 1] - t[a]:.2f} s between gaps is too short to smooth; "
+                          "left NaN", AhrsrefWarning, stacklevel=2)
+            parts.append((_nan_result(t[a:b]), 0, b - a))
+            bias_prev = None
+            continue
+        s0, e0 = solve_span
+        sub_run = run if (s0, e0) == (0, t.size) else _slice_run(run, s0, e0)
+        res = _smooth_part(sub_run, params, calibration, bias_prev)
+        parts.append((res, a - s0, b - s0))
+        bias_prev = res.gyro_bias_rad_s[min(b - s0, e0 - s0) - 1] if e0 > b else None
+    return _concat(parts, t)
+
+
+def _smooth_part(run: Run, params: SmootherParams, calibration: dict[str, Any] | None,
+                 bias_start: np.ndarray | None) -> SmootherResult:
+    """Smooth one gap-free part (or window) of a run."""
+    import gtsam
+    from gtsam.symbol_shorthand import B, X
+
+    assert run.mag is not None
+    t = run.t_s
+    n = t.size
+    fs = run.sample_rate_hz
+    omega_raw = run.omega_b_rad_s.copy()
+    if gyro_covers(run) == "previous_interval":
+        # sample k is the rate over [t_k-1, t_k]: the one for [t_k, t_k+1] is sample k + 1
+        omega_raw = np.vstack([omega_raw[1:], omega_raw[-1:]])
     mt = run.mag["t"].to_numpy()
     mag_raw = run.mag[["mx", "my", "mz"]].to_numpy()
     mag = np.column_stack([np.interp(t, mt, mag_raw[:, i]) for i in range(3)])
@@ -215,6 +559,12 @@ def smooth_attitude(run: Run, params: SmootherParams | None = None,
             mag = mag @ np.asarray(cal_mag["soft_iron"], dtype=np.float64).T
         if "gyro_bias_rad_s" in calibration:
             bias0 = np.asarray(calibration["gyro_bias_rad_s"], dtype=np.float64)
+    check_accelerometer_sign(run, run.f_b_m_s2, mag)
+    n_rest = initial_rest(t, omega_raw, run.f_b_m_s2, params)
+    if n_rest and not (calibration and "gyro_bias_rad_s" in calibration):
+        bias0 = omega_raw[:n_rest].mean(axis=0)  # the bias the gyro shows at rest
+    elif bias_start is not None:
+        bias0 = bias_start  # where the previous window left it
     decl = math.radians(float((run.meta.get("magnetic") or {}).get("declination_deg", 0.0)))
 
     dt = np.empty(n)
@@ -225,108 +575,180 @@ def smooth_attitude(run: Run, params: SmootherParams | None = None,
     if kf[-1] != n - 1:
         kf = np.append(kf, n - 1)
     t_kf = t[kf]
-
     speed, speed_rate, speed_source = _speed(run, t, params)
-    if speed is not None and speed_rate is not None:
-        v_b = np.zeros((n, 3))
-        v_b[:, 0] = speed
-        f_b = f_b - np.cross(omega, v_b)  # centripetal
-        f_b[:, 0] -= speed_rate  # along-track acceleration (no sideslip)
 
-    q_dr, q_dr_kf = _chain(omega, dt, kf, bias0)
-    f_n = quat_rotate(q_dr, f_b)
-    m_n = quat_rotate(q_dr, mag)
-    f_avg_b = quat_rotate(quat_conjugate(q_dr_kf), _window_mean(f_n, t, t_kf, params.gravity_window_s / 2))
-    m_avg_b = quat_rotate(quat_conjugate(q_dr_kf), _window_mean(m_n, t, t_kf, params.mag_window_s / 2))
-    dev = _window_mean(np.abs(np.linalg.norm(f_b, axis=1) - G0_M_S2)[:, None], t, t_kf,
-                       params.gravity_window_s / 2)[:, 0]
-    rate = _window_mean(np.linalg.norm(omega, axis=1)[:, None], t, t_kf, params.gravity_window_s / 2)[:, 0]
-    sig_g = params.gravity_sigma_rad + params.gravity_sigma_per_m_s2 * dev + params.gravity_sigma_per_rad_s * rate
-
-    # initial values: TRIAD at the first keyframe, then the gyro
-    r0 = _triad(-f_avg_b[0], m_avg_b[0], decl)  # R_nb
-    q0 = matrix_to_quat(r0)
-    q_init = quat_multiply(q0, q_dr_kf)
-
-    pim_params = gtsam.PreintegratedRotationParams()
-    pim_params.setGyroscopeCovariance(np.eye(3) * params.gyro_noise_rad_s_rthz**2)
-    graph = gtsam.NonlinearFactorGraph()
     north = gtsam.Unit3(np.array([math.cos(decl), math.sin(decl), 0.0]))
     up_ref = gtsam.Unit3(np.array([0.0, 0.0, -1.0]))
+    zero3 = np.zeros(3)
     huber = gtsam.noiseModel.mEstimator.Huber.Create(params.gravity_huber_k)
     cauchy = gtsam.noiseModel.mEstimator.Cauchy.Create(params.mag_cauchy_k)
-    mag_model = gtsam.noiseModel.Robust.Create(cauchy, gtsam.noiseModel.Isotropic.Sigma(2, params.mag_sigma_rad))
-    graph.add(gtsam.PriorFactorVector(B(0), bias0, gtsam.noiseModel.Isotropic.Sigma(3, params.bias_prior_rad_s)))
-    for k in progress(range(kf.size - 1), "smooth: build", total=kf.size - 1, unit="kf"):
-        pim = gtsam.PreintegratedAhrsMeasurements(pim_params, bias0)
-        for j in range(kf[k], kf[k + 1]):
-            pim.integrateMeasurement(omega[j], float(dt[j]))
-        graph.add(gtsam.AHRSFactor(X(k), X(k + 1), B(k), pim))
-        dtk = float(t_kf[k + 1] - t_kf[k])
-        graph.add(gtsam.BetweenFactorVector(
-            B(k), B(k + 1), np.zeros(3),
-            gtsam.noiseModel.Isotropic.Sigma(3, max(params.bias_rw_rad_s_rts * math.sqrt(dtk), 1e-12))))
-    for k in range(kf.size):
-        graph.add(gtsam.AttitudeFactorRot3(
-            X(k), up_ref,
-            gtsam.noiseModel.Robust.Create(huber, gtsam.noiseModel.Isotropic.Sigma(2, float(sig_g[k]))),
-            gtsam.Unit3(f_avg_b[k])))
-
-    values = gtsam.Values()
-    r_init = quat_to_matrix(q_init)
-    for k in range(kf.size):
-        values.insert(X(k), gtsam.Rot3(r_init[k]))
-        values.insert(B(k), bias0)
-
+    pim_params = gtsam.PreintegratedRotationParams()
+    pim_params.setGyroscopeCovariance(np.eye(3) * params.gyro_noise_rad_s_rthz**2)
+    # bias states: node[k] is the one keyframe k's interval uses; t_node its first keyframe's time
+    node = np.floor((t_kf - t_kf[0]) / params.bias_interval_s).astype(np.int64)
+    node = np.concatenate([[0], np.cumsum(np.diff(node) > 0)])
+    n_nodes = int(node[-1]) + 1
+    t_node = t_kf[np.searchsorted(node, np.arange(n_nodes))]
     lm = gtsam.LevenbergMarquardtParams()
     lm.setOrderingType("METIS")
     lm.setMaxIterations(params.max_iterations)
+    lm.setRelativeErrorTol(params.relative_error_tol)
+
+    def specific_force(omega: np.ndarray, lever_m: np.ndarray) -> np.ndarray:
+        """The accelerometer less what is not gravity and is known: the vehicle's
+        own acceleration from its speed, and the lever-arm term."""
+        f_b = run.f_b_m_s2.copy()
+        if speed is not None and speed_rate is not None:
+            v_b = np.zeros((n, 3))
+            v_b[:, 0] = speed
+            f_b = f_b - np.cross(omega, v_b)  # centripetal
+            f_b[:, 0] -= speed_rate  # along-track acceleration (no sideslip)
+        if lever_a is not None and lever_m.any():
+            f_b = f_b - np.einsum("nij,j->ni", lever_a, lever_m)
+        return f_b
+
+    def build(omega: np.ndarray, mag: np.ndarray, f_b: np.ndarray,
+              frame: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[Any, np.ndarray, np.ndarray]:
+        """The graph for gyro rates ``omega``; also the gravity and field averages.
+
+        ``frame`` = (per-sample, per-keyframe) attitudes in which the windows
+        are averaged; None: the gyro dead-reckoned from the first sample.
+        """
+        q_dr, q_dr_kf = _chain(omega, dt, kf, bias0) if frame is None else frame
+        if frame is None:
+            half_g, half_m = params.gravity_window_s / 2, params.mag_window_s / 2
+        else:
+            half_g, half_m = params.refined_gravity_window_s / 2, params.refined_mag_window_s / 2
+        f_n = quat_rotate(q_dr, f_b)
+        f_avg_n = _window_mean(f_n, t, t_kf, half_g)
+        spread = np.sqrt(np.maximum(
+            _window_mean(np.sum(f_n**2, axis=1)[:, None], t, t_kf, half_g)[:, 0] - np.sum(f_avg_n**2, axis=1), 0.0))
+        f_avg_b = quat_rotate(quat_conjugate(q_dr_kf), f_avg_n)
+        m_avg_b = quat_rotate(quat_conjugate(q_dr_kf), _window_mean(quat_rotate(q_dr, mag), t, t_kf, half_m))
+        dev = _window_mean(np.abs(np.linalg.norm(f_b, axis=1) - G0_M_S2)[:, None], t, t_kf, half_g)[:, 0]
+        rate = _window_mean(np.linalg.norm(omega, axis=1)[:, None], t, t_kf, half_g)[:, 0]
+        sig_g = (params.gravity_sigma_rad + params.gravity_sigma_per_m_s2 * dev + params.gravity_sigma_per_rad_s * rate
+                 + params.gravity_sigma_per_spread * spread)
+
+        graph = gtsam.NonlinearFactorGraph()
+        graph.add(gtsam.PriorFactorVector(B(0), bias0, gtsam.noiseModel.Isotropic.Sigma(3, params.bias_prior_rad_s)))
+        # gyro scale-factor / misalignment error as extra noise: over an interval dt
+        # it gives k |omega| dt of angle, white-noise density^2 = k^2 |omega|^2 dt
+        half_kf = 0.5 / params.keyframe_rate_hz
+        rate_kf = _window_mean(np.linalg.norm(omega, axis=1)[:, None] ** 2, t, t_kf + half_kf, half_kf)[:, 0]
+        for k in progress(range(kf.size - 1), "smooth: build", total=kf.size - 1, unit="kf"):
+            extra = params.gyro_scale_error**2 * rate_kf[k] * float(t_kf[k + 1] - t_kf[k])
+            if extra > 1e-3 * params.gyro_noise_rad_s_rthz**2:
+                p_k = gtsam.PreintegratedRotationParams()
+                p_k.setGyroscopeCovariance(np.eye(3) * (params.gyro_noise_rad_s_rthz**2 + extra))
+                pim = gtsam.PreintegratedAhrsMeasurements(p_k, bias0)
+            else:
+                pim = gtsam.PreintegratedAhrsMeasurements(pim_params, bias0)
+            for j in range(kf[k], kf[k + 1]):
+                pim.integrateMeasurement(omega[j], float(dt[j]))
+            graph.add(gtsam.AHRSFactor(X(k), X(k + 1), B(int(node[k])), pim))
+        for i in range(n_nodes - 1):
+            dti = float(t_node[i + 1] - t_node[i])
+            graph.add(gtsam.BetweenFactorVector(
+                B(i), B(i + 1), zero3,
+                gtsam.noiseModel.Isotropic.Sigma(3, max(params.bias_rw_rad_s_rts * math.sqrt(dti), 1e-12))))
+        # MagFactor1 predicts R_nb^T (scale * direction): a 3-D residual that, unlike
+        # AttitudeFactorRot3's, punishes an upside-down (or 180 deg heading) solution
+        f_norm = np.linalg.norm(f_avg_b, axis=1)
+        for k in range(kf.size):
+            graph.add(gtsam.MagFactor1(
+                X(k), f_avg_b[k], float(f_norm[k]), up_ref, zero3,
+                gtsam.noiseModel.Robust.Create(
+                    huber, gtsam.noiseModel.Isotropic.Sigma(3, float(sig_g[k] * f_norm[k])))))
+        # down for the projection: the accelerometer averaged over the field's own
+        # window (a tilt error d becomes about tan(dip) * d of heading)
+        f_mwin_b = f_avg_b if half_m == half_g else quat_rotate(
+            quat_conjugate(q_dr_kf), _window_mean(f_n, t, t_kf, half_m))
+        d = -f_mwin_b / np.linalg.norm(f_mwin_b, axis=1, keepdims=True)
+        m_h = m_avg_b - np.sum(m_avg_b * d, axis=1, keepdims=True) * d
+        m_h_norm = np.linalg.norm(m_h, axis=1)
+        for k in np.flatnonzero(m_h_norm > 1e-6).tolist():
+            graph.add(gtsam.MagFactor1(X(k), m_h[k], float(m_h_norm[k]), north, zero3, gtsam.noiseModel.Robust.Create(
+                cauchy, gtsam.noiseModel.Isotropic.Sigma(3, params.mag_sigma_rad * float(m_h_norm[k])))))
+        return graph, f_avg_b, m_avg_b
+
+    # gyro correction: omega_true = (I + E) omega_raw - bias, E re-estimated between solves
+    gyro_matrix = np.eye(3)
+    values: Any = None
     iterations = 0
     initial_error = final_error = float("nan")
-    down_b = -f_avg_b
-    for solve in range(2):
-        g2 = gtsam.NonlinearFactorGraph(graph)  # the base graph plus this solve's heading factors
-        for k in range(kf.size):
-            d = down_b[k] / np.linalg.norm(down_b[k])
-            m_h = m_avg_b[k] - (m_avg_b[k] @ d) * d
-            if np.linalg.norm(m_h) < 1e-6:
-                continue
-            g2.add(gtsam.AttitudeFactorRot3(X(k), north, mag_model, gtsam.Unit3(m_h)))
-        if solve == 0:
-            initial_error = float(g2.error(values))
-        opt = gtsam.LevenbergMarquardtOptimizer(g2, values, lm)
+    frame = None
+    actions = ["scale"] * params.gyro_scale_rounds + ["lever"] * params.lever_arm_rounds + \
+        ["hard_iron"] * params.hard_iron_rounds + ["window"] * params.window_rounds
+    hard_iron = np.zeros(3)
+    field_n = np.full(3, np.nan)
+    lever_m = np.zeros(3)
+    lever_a = lever_arm_matrix(omega_raw, t) if params.lever_arm_rounds else None
+    for rnd in range(len(actions) + 1):
+        omega = omega_raw @ gyro_matrix.T
+        graph, f_avg_b, m_avg_b = build(omega, mag - hard_iron, specific_force(omega, lever_m), frame)
+        if values is None:
+            # initial values: the gyro pulled gently toward TRIAD(gravity, field) at
+            # each keyframe (TRIAD alone starts the robust heading factors on
+            # disturbed fields: BROAD trial 32 then settled 90 deg off; the gyro
+            # alone drifts over a long log and LM then needs ~80 iterations)
+            _, q_dr_kf = _chain(omega, dt, kf, bias0)
+            steps = quat_multiply(quat_conjugate(q_dr_kf[:-1]), q_dr_kf[1:])
+            q_triad = matrix_to_quat(_triad_batch(-f_avg_b, m_avg_b, decl))
+            r_init = quat_to_matrix(_complementary(q_triad, steps, params.init_gain,
+                                                   math.radians(params.init_gate_deg)))
+            values = gtsam.Values()
+            for k in range(kf.size):
+                values.insert(X(k), gtsam.Rot3(r_init[k]))
+            for i in range(n_nodes):
+                values.insert(B(i), bias0)
+            initial_error = float(graph.error(values))
+        opt = gtsam.LevenbergMarquardtOptimizer(graph, values, lm)
         values = opt.optimize()
         iterations += int(opt.iterations())
-        final_error = float(g2.error(values))
-        graph_final = g2
-        r_est = np.stack([values.atRot3(X(k)).matrix() for k in range(kf.size)])
-        down_b = np.einsum("kji,j->ki", r_est, [0.0, 0.0, 1.0])
+        final_error = float(graph.error(values))
+        if rnd == len(actions):
+            break
+        r_sol = np.stack([values.atRot3(X(k)).matrix() for k in range(kf.size)])
+        q_sol = matrix_to_quat(r_sol)
+        bias_kf = np.stack([values.atVector(B(i)) for i in range(n_nodes)])[node]
+        if actions[rnd] == "scale":
+            gyro_matrix = _update_gyro_matrix(gyro_matrix, omega, dt, kf, bias_kf, q_sol,
+                                              round(params.gyro_scale_baseline_s * params.keyframe_rate_hz))
+        elif actions[rnd] == "lever":
+            q_dense = _dense(q_sol, omega, dt, kf, t, bias_kf)
+            gravity_f_b = quat_rotate(quat_conjugate(q_dense), [0.0, 0.0, -G0_M_S2])
+            resid = specific_force(omega, np.zeros(3)) - gravity_f_b
+            assert lever_a is not None  # built when lever_arm_rounds > 0
+            lever_m = fit_lever_arm(lever_a, resid, params.lever_arm_prior_m)
+        elif actions[rnd] == "hard_iron":
+            hard_iron, field_n, _ = fit_hard_iron(r_sol, m_avg_b + hard_iron, params.hard_iron_prior_ut)
+        else:  # average the next windows in the solved attitude instead of the raw gyro's
+            frame = (_dense(q_sol, omega, dt, kf, t, bias_kf), q_sol)
+    graph_final = graph
+    r_est = np.stack([values.atRot3(X(k)).matrix() for k in range(kf.size)])
 
     q_kf = matrix_to_quat(r_est)
-    bias_kf = np.stack([values.atVector(B(k)) for k in range(kf.size)])
+    bias_node = np.stack([values.atVector(B(i)) for i in range(n_nodes)])
+    bias_kf = bias_node[node]
     marg = gtsam.Marginals(graph_final, values)
     cov = np.empty((kf.size, 3, 3))
-    bias_sig_kf = np.empty((kf.size, 3))
     for k in progress(range(kf.size), "smooth: sigma", total=kf.size, unit="kf"):
         cov[k] = marg.marginalCovariance(X(k))
-        bias_sig_kf[k] = np.sqrt(np.maximum(np.diag(marg.marginalCovariance(B(k))), 0.0))
+    bias_sig_node = np.stack([np.sqrt(np.maximum(np.diag(marg.marginalCovariance(B(i))), 0.0))
+                              for i in range(n_nodes)])
+    bias_sig_kf = bias_sig_node[node]
     jac = _euler_jacobian(q_kf)
     cov_rpy = np.einsum("kij,kjl,kml->kim", jac, cov, jac)
     sig_kf = np.sqrt(np.maximum(np.diagonal(cov_rpy, axis1=1, axis2=2), 0.0))
 
-    # dense output: bias-corrected gyro forward from each keyframe, end mismatch spread linearly
     owner = np.minimum(np.searchsorted(kf, np.arange(n), side="right") - 1, kf.size - 2)
-    omega_c = omega - bias_kf[owner]
-    seg, whole = _segment_rotations(omega_c, dt, kf)
-    q_fwd = quat_multiply(q_kf[owner], seg)
-    q_end = quat_multiply(q_kf[:-1], whole)
-    mismatch = quat_to_rotvec(quat_multiply(quat_conjugate(q_end), q_kf[1:]))
-    frac = (t - t_kf[owner]) / (t_kf[owner + 1] - t_kf[owner])
-    q_out = quat_normalize(quat_multiply(q_fwd, quat_from_rotvec(mismatch[owner] * frac[:, None])))
-    q_out[kf] = q_kf
+    q_out = _dense(q_kf, omega, dt, kf, t, bias_kf)
     sigma = np.column_stack([np.interp(t, t_kf, sig_kf[:, i]) for i in range(3)])
     bias_sig = np.column_stack([np.interp(t, t_kf, bias_sig_kf[:, i]) for i in range(3)])
     return SmootherResult(t_s=t, q_nb_wxyz=q_out, sigma_rpy_rad=sigma, gyro_bias_rad_s=bias_kf[owner],
                           gyro_bias_sigma_rad_s=bias_sig,
                           keyframe_t_s=t_kf, iterations=iterations, initial_error=initial_error,
-                          final_error=final_error, speed_source=speed_source)
+                          final_error=final_error, speed_source=speed_source,
+                          hard_iron_ut=hard_iron if params.hard_iron_rounds else np.full(3, np.nan),
+                          field_n_ut=field_n, gyro_matrix=gyro_matrix, lever_arm_m=lever_m)

@@ -11,6 +11,7 @@ import pytest
 from ahrsref.cli import main
 from ahrsref.datasets.run import Run, read_run, write_run
 from ahrsref.datasets.simulate import simulate
+from ahrsref.errors import AhrsrefWarning
 from ahrsref.geometry import quat_to_euler_zyx, wrap_angle_deg
 from ahrsref.smoother import SmootherParams, smooth_attitude
 
@@ -115,3 +116,78 @@ def test_triad_initial_attitude():
     rz = quat_to_matrix(quat_from_euler_zyx(np.radians(10.0), 0.0, 0.0))
     m_true = rz @ m_n
     np.testing.assert_allclose(_triad(down_b, r_nb.T @ m_true, np.radians(10.0)), r_nb, atol=1e-12)
+
+
+def test_flipped_accelerometer_is_refused(tmp_path: Path, capsys):
+    run = simulate("fms", seed=3, duration_s=20).run
+    run.imu[["ax", "ay", "az"]] *= -1.0
+    d = write_run(run, tmp_path / "run")
+    assert main(["smooth", str(d)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "accelerometer looks sign-flipped" in err[0] and "dip_deg says +60" in err[0]
+
+
+def test_gyro_timing_convention():
+    """A gyro stamped at the end of its interval, declared so, smooths like the original."""
+    run = simulate("kinematic", seed=6, duration_s=120).run
+    cal = true_calibration(run)
+    base = errors_deg(smooth_attitude(run, calibration=cal).q_nb_wxyz, run)
+    late = simulate("kinematic", seed=6, duration_s=120).run
+    late.imu[["gx", "gy", "gz"]] = np.vstack([late.imu[["gx", "gy", "gz"]].to_numpy()[:1],
+                                             late.imu[["gx", "gy", "gz"]].to_numpy()[:-1]])
+    late.meta["gyro_sample_covers"] = "previous_interval"
+    declared = errors_deg(smooth_attitude(late, calibration=cal).q_nb_wxyz, run)
+    late.meta["gyro_sample_covers"] = "next_interval"
+    wrong = errors_deg(smooth_attitude(late, calibration=cal).q_nb_wxyz, run)
+    worst = lambda e: float(np.abs(e).max())  # noqa: E731
+    assert abs(worst(declared) - worst(base)) < 0.01
+    # one sample (10 ms) of lag in a 28 deg/s U-turn is about 0.28 deg
+    assert worst(wrong) > worst(declared) + 0.1, (worst(wrong), worst(declared))
+
+
+def test_split_at_gap_matches_whole_run_away_from_it():
+    run = simulate("fms", seed=12, duration_s=150).run
+    cal = true_calibration(run)
+    whole = smooth_attitude(run, calibration=cal)
+    t = run.t_s
+    keep = ~((t > 74.0) & (t < 76.0))
+    gapped = Run(imu=run.imu[keep].reset_index(drop=True), meta=run.meta, mag=run.mag[keep].reset_index(drop=True),
+                 aiding=run.aiding)
+    with pytest.warns(AhrsrefWarning, match=r"1 gap\(s\) longer than 1 s \(74.00-76.00 s\); smoothed as separate"):
+        split = smooth_attitude(gapped, calibration=cal)
+    from ahrsref.geometry import quat_angle, quat_conjugate, quat_multiply
+
+    diff = np.degrees(quat_angle(quat_multiply(split.q_nb_wxyz, quat_conjugate(whole.q_nb_wxyz[keep]))))
+    far = np.abs(t[keep] - 75.0) > 20.0
+    assert diff[far].max() < 0.05, diff[far].max()
+
+
+def test_windowed_solve_matches_whole():
+    run = simulate("fms", seed=13, duration_s=180).run
+    cal = true_calibration(run)
+    whole = smooth_attitude(run, calibration=cal)
+    windowed = smooth_attitude(run, SmootherParams(window_s=70.0, window_overlap_s=20.0), calibration=cal)
+    from ahrsref.geometry import quat_angle, quat_conjugate, quat_multiply
+
+    diff = np.degrees(quat_angle(quat_multiply(windowed.q_nb_wxyz, quat_conjugate(whole.q_nb_wxyz))))
+    assert diff.max() < 0.05, diff.max()
+    err = errors_deg(windowed.q_nb_wxyz, run)
+    assert np.sqrt(np.mean(err[:, 2] ** 2)) < 0.5
+
+
+def test_gyro_scale_and_misalignment_rounds():
+    """Rounds of the gyro-matrix fit recover the x/y scale and misalignment a
+    simulated gyro has (the z scale only in part: see the README)."""
+    from ahrsref.datasets.simulate import SensorModel
+
+    e_true = np.array([[0.01, 0.005, 0.0], [-0.004, -0.01, 0.003], [0.002, 0.0, 0.02]])
+    sim = simulate("static", seed=4, sensor=SensorModel(gyro_scale_misalignment=tuple(map(tuple, e_true))))
+    cal = true_calibration(sim.run)
+    off = smooth_attitude(sim.run, calibration=cal)
+    fit = smooth_attitude(sim.run, SmootherParams(gyro_scale_rounds=3), calibration=cal)
+    resid = fit.gyro_matrix @ (np.eye(3) + e_true) - np.eye(3)
+    xy = resid[:2, :2]
+    assert np.abs(xy).max() < 0.003, resid  # was up to 0.01
+    assert np.abs(resid).max() < 0.019  # z scale: 2 % before
+    rms = lambda e: float(np.sqrt(np.mean(e**2)))  # noqa: E731
+    assert rms(errors_deg(fit.q_nb_wxyz, sim.run)[:, 2]) < rms(errors_deg(off.q_nb_wxyz, sim.run)[:, 2])

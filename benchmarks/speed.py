@@ -1,0 +1,61 @@
+"""Smoother speed end to end (read the run folder, smooth, write attitude/smoothed).
+
+Run: python benchmarks/speed.py [--hours 1 10]. Each length is simulated
+(`mission` profile, 100 Hz) into a temporary run folder first (not timed), with
+the simulator's true magnetometer calibration as RUN/calibration.json (the
+calibrate step of a real pipeline; an uncalibrated run takes up to 3x longer,
+as LM's robust heading factors fight the hard iron); then
+a fresh Python process runs `ahrsref smooth` on it, so peak memory (max RSS of
+that process) belongs to the smoothing alone. Prints wall time, real-time
+factor, peak memory and the ratio of the longest to the shortest time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from ahrsref.datasets.run import write_run
+from ahrsref.datasets.simulate import simulate
+from ahrsref.progress import set_quiet
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--hours", type=float, nargs="+", default=[1.0, 10.0])
+    hours = ap.parse_args().hours
+    set_quiet(True)
+    exe = str(Path(sys.executable).with_name("ahrsref"))
+    times = []
+    print("| log | samples | wall time | real-time factor | peak memory |")
+    print("|---|---|---|---|---|")
+    with tempfile.TemporaryDirectory() as tmp:
+        for h in hours:
+            run_dir = Path(tmp) / f"run{h:g}h"
+            run = simulate("mission", seed=1, duration_s=h * 3600.0).run
+            write_run(run, run_dir)
+            truth = run.meta["simulation"]
+            (run_dir / "calibration.json").write_text(json.dumps(
+                {"mag": {"hard_iron_uT": truth["hard_iron_uT"], "soft_iron": truth["soft_iron"]}}))
+            n = len(run.imu)
+            del run
+            before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+            t0 = time.perf_counter()
+            subprocess.run([exe, "--quiet", "smooth", str(run_dir)], check=True, capture_output=True)
+            wall = time.perf_counter() - t0
+            peak_mb = max(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss, before) / 1024
+            times.append(wall)
+            print(f"| {h:g} h | {n} | {wall:.1f} s | {h * 3600 / wall:.0f} x | {peak_mb:.0f} MB |", flush=True)
+    if len(times) > 1:
+        print(f"\nratio {hours[-1]:g} h / {hours[0]:g} h: {times[-1] / times[0]:.1f} (lengths ratio "
+              f"{hours[-1] / hours[0]:g})")
+
+
+if __name__ == "__main__":
+    main()
