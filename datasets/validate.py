@@ -253,6 +253,9 @@ def validate_scored(df: pd.DataFrame, source: str) -> pd.DataFrame:
 SCHEMA_VERSION = 1
 NAV_FRAMES = ("NED",)
 BODY_FRAMES = ("FRD", "FLU", "sensor")
+#: meta.json ``gyro_sample_covers``: the interval a gyro sample describes,
+#: [t_k, t_k+1] (the default) or [t_k-1, t_k].
+GYRO_SAMPLE_COVERS = ("next_interval", "previous_interval")
 
 
 def validate_meta(meta: Any, source: str) -> dict[str, Any]:
@@ -270,6 +273,10 @@ def validate_meta(meta: Any, source: str) -> dict[str, Any]:
     body = meta.get("body_frame", "FRD")
     if body not in BODY_FRAMES:
         raise InputError(f"{source}: body_frame {body!r}, expected one of {', '.join(BODY_FRAMES)}")
+    covers = meta.get("gyro_sample_covers", "next_interval")
+    if covers not in GYRO_SAMPLE_COVERS:
+        raise InputError(
+            f"{source}: gyro_sample_covers {covers!r}, expected one of {', '.join(GYRO_SAMPLE_COVERS)}")
     out = dict(meta)
     out.setdefault("name", "run")
     out["nav_frame"] = nav

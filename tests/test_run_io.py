@@ -133,6 +133,7 @@ def test_bad_files(run_dir: Path, tmp_path: Path):
         ('{"schema": 1, "nav_frame": "ENU"}', r"nav_frame 'ENU', expected 'NED'"),
         ('{"schema": 1, "body_frame": "XYZ"}', r"body_frame 'XYZ'"),
         ("{not json", r"meta.json: not valid JSON"),
+        ('{"schema": 1, "gyro_sample_covers": "middle"}', r"gyro_sample_covers 'middle', expected one of"),
     ],
 )
 def test_bad_meta(run_dir: Path, meta: str, match: str):
