@@ -98,16 +98,17 @@ def cmd_info(args: argparse.Namespace) -> int:
     return 0
 
 
-def _smooth_run(run_dir: Path, calibration: str | None, params_file: str | None) -> tuple[Any, Path, str]:
+def _smooth_run(run_dir: Path, calibration: str | None, params_file: str | None,
+                model: str = "auto") -> tuple[Any, Path, str]:
     from ahrsref.datasets.run import read_run, write_attitude
-    from ahrsref.smoother import load_params, smooth_attitude
+    from ahrsref.smoother import load_params, smooth
     from ahrsref.smoother.calibration_input import load_calibration
 
     run = read_run(run_dir)
     params = load_params(params_file)
     cal_path = Path(calibration) if calibration else run_dir / "calibration.json"
     cal = load_calibration(cal_path) if (calibration or cal_path.is_file()) else None
-    result = smooth_attitude(run, params, cal)
+    result = smooth(run, params, cal, model=model)
     out = write_attitude(run_dir, "smoothed", result.table())
     return result, out, str(cal_path) if cal is not None else "none"
 
@@ -117,7 +118,8 @@ def _smooth_summary(result: Any, out: Path, cal: str) -> str:
 
     bias_deg_h = np.degrees(result.gyro_bias_rad_s.mean(axis=0)) * 3600
     sig = np.degrees(np.median(result.sigma_rpy_rad, axis=0))
-    return (f"smooth: {result.keyframe_t_s.size} keyframes, {result.iterations} iterations, graph error "
+    return (f"smooth: {result.model} model, {result.keyframe_t_s.size} keyframes, {result.iterations} iterations, "
+            "graph error "
             f"{result.initial_error:.4g} -> {result.final_error:.4g}\n"
             f"smooth: mean gyro bias ({bias_deg_h[0]:.1f}, {bias_deg_h[1]:.1f}, {bias_deg_h[2]:.1f}) deg/h; "
             f"median sigma roll/pitch/yaw {sig[0]:.3f} / {sig[1]:.3f} / {sig[2]:.3f} deg; "
@@ -126,7 +128,7 @@ def _smooth_summary(result: Any, out: Path, cal: str) -> str:
 
 
 def cmd_smooth(args: argparse.Namespace) -> int:
-    result, out, cal = _smooth_run(Path(args.run), args.calibration, args.params)
+    result, out, cal = _smooth_run(Path(args.run), args.calibration, args.params, args.model)
     print(_smooth_summary(result, out, cal), file=sys.stderr)
     return 0
 
@@ -213,6 +215,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--calibration", default=None,
                    help="calibration JSON (default RUN/calibration.json when it exists)")
     p.add_argument("--params", default=None, help="smoother parameters (TOML; fields of SmootherParams)")
+    p.add_argument("--model", choices=("attitude", "nav", "auto"), default="auto",
+                   help="attitude, nav (preintegrated accelerometer too), or auto: nav unless the run has a "
+                        "forward speed (default auto)")
     p.set_defaults(func=cmd_smooth)
 
     p = sub.add_parser("info", parents=[common], help="check a run folder and summarise it")

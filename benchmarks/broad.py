@@ -24,7 +24,7 @@ import numpy as np
 from ahrsref.datasets.broad import import_broad
 from ahrsref.geometry import attitude_enu_to_ned, quat_conjugate, quat_multiply
 from ahrsref.progress import set_quiet
-from ahrsref.smoother import smooth_attitude
+from ahrsref.smoother import choose_model, smooth
 
 
 def broad_errors(q_est: np.ndarray, q_ref: np.ndarray, scored: np.ndarray) -> tuple[float, float, float]:
@@ -67,7 +67,8 @@ def main() -> None:
     for src in sorted(data.glob("*.hdf5")):
         run = import_broad(src)
         t0 = time.perf_counter()
-        res = smooth_attitude(run)
+        res = smooth(run)  # model auto: nav for these (no speed stream)
+        model = choose_model(run, "auto")
         elapsed = time.perf_counter() - t0
         q_ref = run.attitude["reference"][["qw", "qx", "qy", "qz"]].to_numpy()
         scored = run.scored["scored"].to_numpy()
@@ -80,7 +81,8 @@ def main() -> None:
                 cells.append(f"{r[0]:.2f} / {r[1]:.2f} / {r[2]:.2f}")
             else:
                 cells.append("n/a")
-        print(f"| {src.stem[:2]} {src.stem[3:]} | " + " | ".join(cells) + f" | {elapsed:.1f} s |", flush=True)
+        print(f"| {src.stem[:2]} {src.stem[3:]} | " + " | ".join(cells) + f" | {elapsed:.1f} s ({model}) |",
+              flush=True)
     means = [np.mean(v, axis=0) if v else None for v in rows.values()]
     cells = [f"**{m[0]:.2f} / {m[1]:.2f} / {m[2]:.2f}**" if m is not None else "n/a" for m in means]
     print("| **mean** | " + " | ".join(cells) + " | |")

@@ -16,7 +16,7 @@ import numpy as np
 from ahrsref.datasets.simulate import simulate
 from ahrsref.geometry import quat_to_euler_zyx, wrap_angle_deg
 from ahrsref.progress import set_quiet
-from ahrsref.smoother import smooth_attitude
+from ahrsref.smoother import smooth
 
 
 def main() -> None:
@@ -32,7 +32,7 @@ def main() -> None:
         truth_cal = run.meta["simulation"]
         cal = {"mag": {"hard_iron_uT": truth_cal["hard_iron_uT"], "soft_iron": truth_cal["soft_iron"]}}
         t0 = time.perf_counter()
-        res = smooth_attitude(run, calibration=cal)
+        res = smooth(run, calibration=cal)  # model auto: attitude (the runs have aiding/speed)
         elapsed = time.perf_counter() - t0
         q_true = run.attitude["truth"][["qw", "qx", "qy", "qz"]].to_numpy()
         err = wrap_angle_deg(np.degrees(quat_to_euler_zyx(res.q_nb_wxyz) - quat_to_euler_zyx(q_true)))[:, ::-1]

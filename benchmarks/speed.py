@@ -8,6 +8,8 @@ as LM's robust heading factors fight the hard iron); then
 a fresh Python process runs `ahrsref smooth` on it, so peak memory (max RSS of
 that process) belongs to the smoothing alone. Prints wall time, real-time
 factor, peak memory and the ratio of the longest to the shortest time.
+``--model nav`` drops the speed stream first (so that ``auto`` would also
+choose nav) and smooths with the navigation model.
 """
 
 from __future__ import annotations
@@ -29,16 +31,22 @@ from ahrsref.progress import set_quiet
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--hours", type=float, nargs="+", default=[1.0, 10.0])
-    hours = ap.parse_args().hours
+    ap.add_argument("--model", choices=("auto", "attitude", "nav"), default="auto")
+    args = ap.parse_args()
+    hours = args.hours
     set_quiet(True)
     exe = str(Path(sys.executable).with_name("ahrsref"))
     times = []
+    print(f"model {args.model}\n")
     print("| log | samples | wall time | real-time factor | peak memory |")
     print("|---|---|---|---|---|")
     with tempfile.TemporaryDirectory() as tmp:
         for h in hours:
             run_dir = Path(tmp) / f"run{h:g}h"
             run = simulate("mission", seed=1, duration_s=h * 3600.0).run
+            if args.model == "nav":
+                run.aiding = {}
+                run.meta = {k: v for k, v in run.meta.items() if k != "nominal_speed_m_s"}
             write_run(run, run_dir)
             truth = run.meta["simulation"]
             (run_dir / "calibration.json").write_text(json.dumps(
@@ -47,7 +55,8 @@ def main() -> None:
             del run
             before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
             t0 = time.perf_counter()
-            subprocess.run([exe, "--quiet", "smooth", str(run_dir)], check=True, capture_output=True)
+            subprocess.run([exe, "--quiet", "smooth", str(run_dir), "--model", args.model], check=True,
+                           capture_output=True)
             wall = time.perf_counter() - t0
             peak_mb = max(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss, before) / 1024
             times.append(wall)

@@ -85,6 +85,7 @@ class SmootherResult:
         gyro_matrix: (3, 3) gyro correction (I + E) fitted by ``gyro_scale_rounds``.
         lever_arm_m: (3,) lever arm fitted by ``lever_arm_rounds`` (zero when not fitted).
         For a run solved in parts, these four come from the longest part.
+        model: the model that produced it (attitude or nav).
     """
 
     t_s: np.ndarray
@@ -101,6 +102,7 @@ class SmootherResult:
     field_n_ut: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
     gyro_matrix: np.ndarray = field(default_factory=lambda: np.eye(3))
     lever_arm_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    model: str = "attitude"
 
     def table(self) -> Any:
         """The ``attitude/smoothed`` table (with bias columns ``bias_gx..`` [rad/s])."""
@@ -395,6 +397,24 @@ def gyro_covers(run: Run) -> str:
     return value
 
 
+def marginals(graph: Any, values: Any, weak_priors: Any) -> Any:
+    """``gtsam.Marginals``, falling back to a graph with very weak priors.
+
+    LM's damping solves graphs whose Hessian is nearly singular (a direction
+    only robust-down-weighted factors touch); ``Marginals`` then raises an
+    indeterminate-system error. ``weak_priors(graph)`` adds priors far weaker
+    than any data, so such a direction gets a large, honest sigma instead.
+    """
+    import gtsam
+
+    try:
+        return gtsam.Marginals(graph, values)
+    except RuntimeError:
+        regularised = gtsam.NonlinearFactorGraph(graph)
+        weak_priors(regularised)
+        return gtsam.Marginals(regularised, values)
+
+
 def _update_gyro_matrix(gyro_matrix: np.ndarray, omega: np.ndarray, dt: np.ndarray, kf: np.ndarray,
                         bias_kf: np.ndarray, q_kf: np.ndarray, baseline_kf: int) -> np.ndarray:
     """Least-squares update of the gyro correction matrix from a solution.
@@ -463,6 +483,7 @@ def _concat(parts: list[tuple[SmootherResult, int, int]], t: np.ndarray) -> Smoo
     longest = max(parts, key=lambda p: p[2] - p[1])[0]
     out.hard_iron_ut, out.field_n_ut = longest.hard_iron_ut, longest.field_n_ut
     out.gyro_matrix, out.lever_arm_m = longest.gyro_matrix, longest.lever_arm_m
+    out.model = longest.model
     if out.q_nb_wxyz.shape[0] != t.size:  # pragma: no cover - a bug, not a user error
         raise AssertionError("stitched result does not cover the run")
     return out
@@ -472,13 +493,21 @@ def smooth_attitude(run: Run, params: SmootherParams | None = None,
                     calibration: dict[str, Any] | None = None) -> SmootherResult:
     """Smooth ``run`` with the attitude model; never reads an attitude table.
 
+    See `smooth_in_parts` for gaps and long runs.
+    """
+    return smooth_in_parts(run, params or SmootherParams(), calibration, _smooth_part)
+
+
+def smooth_in_parts(run: Run, params: SmootherParams, calibration: dict[str, Any] | None,
+                    solve_part: Any) -> SmootherResult:
+    """Solve ``run`` part by part with ``solve_part(run, params, calibration, bias_start)``.
+
     The run is split at gaps longer than ``gap_split_s`` (each part solved on
     its own: no factor bridges missing data), and parts longer than
     ``window_s`` are solved in windows overlapping by ``window_overlap_s``,
     stitched at the middle of each overlap (memory stays bounded, cost linear).
     Parts too short to smooth are left NaN, with a warning.
     """
-    params = params or SmootherParams()
     if run.mag is None:
         raise InputError(f"{run.name}: no magnetometer (mag.parquet): the attitude model needs it for heading")
     t = run.t_s
@@ -527,7 +556,7 @@ def smooth_attitude(run: Run, params: SmootherParams | None = None,
             continue
         s0, e0 = solve_span
         sub_run = run if (s0, e0) == (0, t.size) else _slice_run(run, s0, e0)
-        res = _smooth_part(sub_run, params, calibration, bias_prev)
+        res = solve_part(sub_run, params, calibration, bias_prev)
         parts.append((res, a - s0, b - s0))
         bias_prev = res.gyro_bias_rad_s[min(b - s0, e0 - s0) - 1] if e0 > b else None
     return _concat(parts, t)
@@ -573,7 +602,13 @@ def _smooth_part(run: Run, params: SmootherParams, calibration: dict[str, Any] |
     step = max(1, round(fs / params.keyframe_rate_hz))
     kf = np.arange(0, n, step)
     if kf[-1] != n - 1:
-        kf = np.append(kf, n - 1)
+        # the last sample is a keyframe; a trailing interval shorter than half a
+        # step joins the one before (a few-sample ImuFactor is so stiff against
+        # the rest that Cholesky fails on it: BROAD trial 30, 4 samples)
+        if n - 1 - kf[-1] < step / 2 and kf.size > 1:
+            kf[-1] = n - 1
+        else:
+            kf = np.append(kf, n - 1)
     t_kf = t[kf]
     speed, speed_rate, speed_source = _speed(run, t, params)
 
@@ -731,7 +766,13 @@ def _smooth_part(run: Run, params: SmootherParams, calibration: dict[str, Any] |
     q_kf = matrix_to_quat(r_est)
     bias_node = np.stack([values.atVector(B(i)) for i in range(n_nodes)])
     bias_kf = bias_node[node]
-    marg = gtsam.Marginals(graph_final, values)
+    def weak(g: Any) -> None:
+        for k in range(kf.size):
+            g.add(gtsam.PriorFactorRot3(X(k), values.atRot3(X(k)), gtsam.noiseModel.Isotropic.Sigma(3, 10.0)))
+        for i in range(n_nodes):
+            g.add(gtsam.PriorFactorVector(B(i), values.atVector(B(i)), gtsam.noiseModel.Isotropic.Sigma(3, 10.0)))
+
+    marg = marginals(graph_final, values, weak)
     cov = np.empty((kf.size, 3, 3))
     for k in progress(range(kf.size), "smooth: sigma", total=kf.size, unit="kf"):
         cov[k] = marg.marginalCovariance(X(k))

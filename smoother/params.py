@@ -88,6 +88,27 @@ class SmootherParams:
             solved in windows of that length overlapping by
             ``window_overlap_s``, stitched at the overlaps' middles: memory stays
             bounded and cost linear in the length. Defaults 3600 and 120.
+        rest_rate_rad_s, rest_gravity_dev_m_s2: the navigation model's per-keyframe
+            rest test also wants the bias-corrected rate below 0.05 rad/s and
+            | |f| - g | below 0.3 m/s^2 over the window. Defaults 0.05, 0.3.
+        nav_accel_noise_m_s2_rthz: accelerometer density in the navigation
+            model's ImuFactor [m/s^2/sqrt(Hz)]. Default 0.02 (BROAD: 0.01-0.05
+            alike, 0.2 let tilt absorb anything; the white noise is ~0.003).
+        nav_integration_sigma_m_s: ImuFactor integration noise [m/s]. Default 1e-4.
+        nav_gyro_bias_rw_rad_s_rts, nav_accel_bias_rw_m_s2_rts: bias random walks
+            of the navigation model. Defaults 1e-5 (BROAD heading 1.42 deg; 1.53
+            at 1e-4) and 1e-3.
+        nav_accel_bias_prior_m_s2: sigma of the accelerometer-bias prior. Default 0.1.
+        nav_zupt_sigma_m_s: velocity sigma at detected rest [m/s]. Default 0.01.
+        nav_bounded_position_m, nav_bounded_rate_hz: the bounded-motion prior:
+            position near the start within this sigma [m], applied this often
+            [Hz]. Defaults 0.5 m at 1 Hz (at every 10 Hz keyframe it, or any
+            velocity prior, over-constrained hand motion on BROAD).
+        nav_gravity_sigma_rad: sigma of the navigation model's weak gravity
+            factors [rad]. Default 0.01 (without them BROAD inclination was
+            0.559 deg, with them 0.517).
+        nav_relative_error_tol: LM stopping tolerance of the navigation solve.
+            Default 1e-5 (it converges in 3-5 iterations).
         max_iterations: Levenberg-Marquardt iteration limit. Default 100.
         relative_error_tol: stop when an iteration lowers the graph error by
             less than this fraction. Default 1e-3: GTSAM's own 1e-5 took 4x the
@@ -129,6 +150,18 @@ class SmootherParams:
     gap_split_s: float = 1.0
     window_s: float = 3600.0
     window_overlap_s: float = 120.0
+    rest_rate_rad_s: float = 0.05
+    rest_gravity_dev_m_s2: float = 0.3
+    nav_accel_noise_m_s2_rthz: float = 0.02
+    nav_integration_sigma_m_s: float = 1e-4
+    nav_gyro_bias_rw_rad_s_rts: float = 1e-5
+    nav_accel_bias_rw_m_s2_rts: float = 1e-3
+    nav_accel_bias_prior_m_s2: float = 0.1
+    nav_zupt_sigma_m_s: float = 0.01
+    nav_bounded_position_m: float = 0.5
+    nav_bounded_rate_hz: float = 1.0
+    nav_gravity_sigma_rad: float = 0.01
+    nav_relative_error_tol: float = 1e-5
     max_iterations: int = 100
     relative_error_tol: float = 1e-3
 

@@ -191,3 +191,58 @@ def test_gyro_scale_and_misalignment_rounds():
     assert np.abs(resid).max() < 0.019  # z scale: 2 % before
     rms = lambda e: float(np.sqrt(np.mean(e**2)))  # noqa: E731
     assert rms(errors_deg(fit.q_nb_wxyz, sim.run)[:, 2]) < rms(errors_deg(off.q_nb_wxyz, sim.run)[:, 2])
+
+
+def test_nav_model_on_a_simulated_run():
+    """The navigation model meets the attitude targets too (rate table: no speed stream)."""
+    from ahrsref.smoother import smooth_nav
+
+    run = simulate("static", seed=22).run
+    run.aiding = {}  # a rate table: no vehicle speed
+    res = smooth_nav(run, calibration=true_calibration(run))
+    assert res.model == "nav"
+    err = errors_deg(res.q_nb_wxyz, run)
+    rms = np.sqrt(np.mean(err**2, axis=0))
+    assert rms[0] <= 0.1 and rms[1] <= 0.1 and rms[2] <= 0.5, rms
+    coverage = np.mean(np.abs(err) <= 3 * np.degrees(res.sigma_rpy_rad), axis=0)
+    assert (coverage >= 0.95).all(), coverage
+
+
+def test_model_choice():
+    from ahrsref.smoother import choose_model
+
+    fms = simulate("fms", seed=1, duration_s=5).run
+    assert choose_model(fms, "auto") == "attitude"  # aiding/speed: a vehicle
+    fms.aiding = {}
+    fms.meta = {k: v for k, v in fms.meta.items() if k != "nominal_speed_m_s"}
+    assert choose_model(fms, "auto") == "nav"
+    assert choose_model(fms, "attitude") == "attitude"
+
+
+def test_short_last_interval_joins_the_previous():
+    """A last keyframe interval of a few samples is merged (no stiff tiny factor)."""
+    run = simulate("fms", seed=2, duration_s=30.03).run  # 3004 samples: 4 after the last 10 Hz keyframe
+    res = smooth_attitude(run)
+    gaps = np.diff(res.keyframe_t_s)
+    assert gaps.min() > 0.05 and abs(res.keyframe_t_s[-1] - run.t_s[-1]) < 1e-9
+
+
+@pytest.mark.parametrize(("trial", "limit_deg"), [("14_undisturbed_slow_translation_with_breaks_B", 0.5),
+                                                  ("21_undisturbed_fast_combined", 3.5)])
+def test_broad_trial_accuracy(broad_dir: Path, trial: str, limit_deg: float):
+    """Real data: BROAD total RMSE (its own metric) under what offlineVQF reaches (0.36 and 5.24 deg)."""
+    from ahrsref.datasets.broad import import_broad
+    from ahrsref.geometry import quat_conjugate, quat_multiply
+    from ahrsref.smoother import smooth
+
+    src = broad_dir / f"{trial}.hdf5"
+    if not src.is_file():
+        pytest.skip(f"{src} absent")
+    run = import_broad(src)
+    res = smooth(run)  # auto: nav (no speed stream)
+    assert res.model == "nav"
+    q_ref = run.attitude["reference"][["qw", "qx", "qy", "qz"]].to_numpy()
+    ok = run.scored["scored"].to_numpy() & np.isfinite(q_ref).all(axis=1)
+    e = quat_multiply(res.q_nb_wxyz[ok], quat_conjugate(q_ref[ok]))
+    total = np.degrees(2 * np.arccos(np.clip(np.abs(e[:, 0]), 0, 1)))
+    assert np.sqrt(np.mean(total**2)) < limit_deg

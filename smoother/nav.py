@@ -1,0 +1,224 @@
+"""Navigation-model smoother: preintegrated accelerometer and gyro, so that
+translational acceleration is explained by motion instead of being read as tilt.
+
+A second stage after the attitude model (`ahrsref.smoother.attitude`), whose
+solution gives the initial rotations and gyro bias. Graph (built-in factors only):
+
+* ``X(k)``: ``Pose3`` (R_nb, p_n) and ``V(k)``: velocity in NED, at the
+  attitude model's keyframes; ``B(i)``: ``imuBias.ConstantBias``
+  (accelerometer, gyro), one per ``bias_interval_s``.
+* ``ImuFactor(X(k), V(k), X(k+1), V(k+1), B(i(k)), pim)`` over the interval's
+  samples (NED, g = 9.80665). The gyro follows the run's ``gyro_sample_covers``;
+  the accelerometer, instantaneous, is taken as the mean of the interval's two
+  end samples (trapezoid).
+* bias random walk (``BetweenFactorConstantBias``), a prior on ``B(0)``.
+* zero velocity (``PriorFactorVector`` on ``V(k)``) where the rest detector
+  fires; a weak bounded-motion prior on the position
+  (``PoseTranslationPrior3D``, every 1 / ``nav_bounded_rate_hz`` s, rotation
+  free) for hand-held and lab runs, and the first position pinned (gauge).
+* heading and weak gravity factors: ``MagPoseFactorPose3`` (the Pose3 form of
+  ``MagFactor1``: sign-aware) on the same window averages as the attitude model.
+
+Measured on BROAD's 14 trials (benchmarks/broad.py): a bounded-motion prior
+at every 10 Hz keyframe, or a velocity prior, over-constrains the graph (real
+hand speeds are 1-3 m/s) and bends the tilt; at 1 Hz on the position only it helps.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from ahrsref.datasets.run import Run
+from ahrsref.geometry import G0_M_S2, matrix_to_quat, quat_conjugate, quat_rotate, quat_to_matrix
+from ahrsref.progress import progress
+from ahrsref.smoother import attitude as att
+from ahrsref.smoother.params import SmootherParams
+
+
+def choose_model(run: Run, requested: str) -> str:
+    """``attitude`` or ``nav`` for ``requested`` = attitude | nav | auto.
+
+    auto: ``nav`` unless the run has a forward-speed source (aiding/speed or
+    meta.nominal_speed_m_s): a vehicle's accelerations are then removed from
+    the specific force by the attitude model's speed correction, and the
+    navigation model's bounded-motion prior (built for hand-held and lab data,
+    where it lowered BROAD's inclination) would be wrong for a moving vehicle.
+    """
+    if requested in ("attitude", "nav"):
+        return requested
+    nominal = run.meta.get("nominal_speed_m_s")
+    has_speed = "speed" in run.aiding or (isinstance(nominal, int | float) and nominal > 0)
+    return "attitude" if has_speed else "nav"
+
+
+def _rest_keyframes(t: np.ndarray, omega: np.ndarray, f_b: np.ndarray, t_kf: np.ndarray,
+                    bias_kf: np.ndarray, params: SmootherParams) -> np.ndarray:
+    """Per keyframe: at rest over the centred ``rest_window_s``."""
+    half = params.rest_window_s / 2
+    og, og2 = att._window_mean(omega, t, t_kf, half), att._window_mean(omega**2, t, t_kf, half)
+    fa, fa2 = att._window_mean(f_b, t, t_kf, half), att._window_mean(f_b**2, t, t_kf, half)
+    sd_g = np.sqrt(np.maximum(og2 - og**2, 0.0)).max(axis=1)
+    sd_a = np.sqrt(np.maximum(fa2 - fa**2, 0.0)).max(axis=1)
+    rate = np.linalg.norm(og - bias_kf, axis=1)
+    dev = np.abs(np.linalg.norm(fa, axis=1) - G0_M_S2)
+    still: np.ndarray = ((sd_g < params.rest_gyro_std_rad_s) & (sd_a < params.rest_accel_std_m_s2)
+                         & (rate < params.rest_rate_rad_s) & (dev < params.rest_gravity_dev_m_s2))
+    return still
+
+
+def _nav_part(run: Run, params: SmootherParams, calibration: dict[str, Any] | None,
+              bias_start: np.ndarray | None) -> att.SmootherResult:
+    """Attitude model, then the navigation model from its solution, on one part."""
+    import gtsam
+    from gtsam.symbol_shorthand import B, V, X
+
+    first = att._smooth_part(run, params, calibration, bias_start)
+    assert run.mag is not None
+    t = run.t_s
+    n = t.size
+    omega = run.omega_b_rad_s.copy()
+    if att.gyro_covers(run) == "previous_interval":
+        omega = np.vstack([omega[1:], omega[-1:]])
+    f_b = run.f_b_m_s2
+    f_int = 0.5 * (f_b + np.vstack([f_b[1:], f_b[-1:]]))  # trapezoid over [t_k, t_k+1]
+    t_mag = run.mag["t"].to_numpy()
+    mag = np.column_stack([np.interp(t, t_mag, run.mag[c].to_numpy()) for c in ("mx", "my", "mz")])
+    if calibration:
+        cal_mag = calibration.get("mag") or {}
+        if "hard_iron_uT" in cal_mag:
+            mag = mag - np.asarray(cal_mag["hard_iron_uT"], dtype=np.float64)
+        if "soft_iron" in cal_mag:
+            mag = mag @ np.asarray(cal_mag["soft_iron"], dtype=np.float64).T
+    decl = math.radians(float((run.meta.get("magnetic") or {}).get("declination_deg", 0.0)))
+    dt = np.empty(n)
+    dt[:-1] = np.diff(t)
+    dt[-1] = dt[-2]
+    kf = np.searchsorted(t, first.keyframe_t_s)
+    t_kf = t[kf]
+    n_kf = kf.size
+    node = np.floor((t_kf - t_kf[0]) / params.bias_interval_s).astype(np.int64)
+    node = np.concatenate([[0], np.cumsum(np.diff(node) > 0)])
+    n_nodes = int(node[-1]) + 1
+    t_node = t_kf[np.searchsorted(node, np.arange(n_nodes))]
+    bias_g_kf = first.gyro_bias_rad_s[kf]
+    zero3 = np.zeros(3)
+
+    pre = gtsam.PreintegrationParams.MakeSharedD(G0_M_S2)
+    pre.setGyroscopeCovariance(np.eye(3) * params.gyro_noise_rad_s_rthz**2)
+    pre.setAccelerometerCovariance(np.eye(3) * params.nav_accel_noise_m_s2_rthz**2)
+    pre.setIntegrationCovariance(np.eye(3) * params.nav_integration_sigma_m_s**2)
+    bias_hat = gtsam.imuBias.ConstantBias(zero3, bias_g_kf[0])
+    graph = gtsam.NonlinearFactorGraph()
+    for k in progress(range(n_kf - 1), "smooth: nav build", total=n_kf - 1, unit="kf"):
+        pim = gtsam.PreintegratedImuMeasurements(pre, bias_hat)
+        for j in range(kf[k], kf[k + 1]):
+            pim.integrateMeasurement(f_int[j], omega[j], float(dt[j]))
+        graph.add(gtsam.ImuFactor(X(k), V(k), X(k + 1), V(k + 1), B(int(node[k])), pim))
+    graph.add(gtsam.PriorFactorConstantBias(
+        B(0), bias_hat, gtsam.noiseModel.Diagonal.Sigmas(
+            np.r_[[params.nav_accel_bias_prior_m_s2] * 3, [params.bias_prior_rad_s] * 3])))
+    for i in range(n_nodes - 1):
+        s = math.sqrt(float(t_node[i + 1] - t_node[i]))
+        graph.add(gtsam.BetweenFactorConstantBias(
+            B(i), B(i + 1), gtsam.imuBias.ConstantBias(), gtsam.noiseModel.Diagonal.Sigmas(
+                np.r_[[params.nav_accel_bias_rw_m_s2_rts * s] * 3,
+              [params.nav_gyro_bias_rw_rad_s_rts * s] * 3])))
+    graph.add(gtsam.PoseTranslationPrior3D(X(0), zero3, gtsam.noiseModel.Isotropic.Sigma(3, 1e-3)))
+    every = max(1, round(params.keyframe_rate_hz / params.nav_bounded_rate_hz))
+    bound = gtsam.noiseModel.Isotropic.Sigma(3, params.nav_bounded_position_m)
+    for k in range(0, n_kf, every):
+        graph.add(gtsam.PoseTranslationPrior3D(X(k), zero3, bound))
+    zupt = gtsam.noiseModel.Isotropic.Sigma(3, params.nav_zupt_sigma_m_s)
+    for k in np.flatnonzero(_rest_keyframes(t, omega, f_b, t_kf, bias_g_kf, params)).tolist():
+        graph.add(gtsam.PriorFactorVector(V(k), zero3, zupt))
+
+    # heading and weak gravity: the attitude model's window averages, sign-aware factors
+    q_dr, q_dr_kf = att._chain(omega, dt, kf, bias_g_kf[0])
+    f_n = quat_rotate(q_dr, f_b)
+    half_g, half_m = params.gravity_window_s / 2, params.mag_window_s / 2
+    f_avg_b = quat_rotate(quat_conjugate(q_dr_kf), att._window_mean(f_n, t, t_kf, half_g))
+    f_mwin_b = quat_rotate(quat_conjugate(q_dr_kf), att._window_mean(f_n, t, t_kf, half_m))
+    m_avg_b = quat_rotate(quat_conjugate(q_dr_kf), att._window_mean(quat_rotate(q_dr, mag), t, t_kf, half_m))
+    d = -f_mwin_b / np.linalg.norm(f_mwin_b, axis=1, keepdims=True)
+    m_h = m_avg_b - np.sum(m_avg_b * d, axis=1, keepdims=True) * d
+    m_h_norm = np.linalg.norm(m_h, axis=1)
+    north = np.array([math.cos(decl), math.sin(decl), 0.0])
+    up = np.array([0.0, 0.0, -1.0])
+    cauchy = gtsam.noiseModel.mEstimator.Cauchy.Create(params.mag_cauchy_k)
+    huber = gtsam.noiseModel.mEstimator.Huber.Create(params.gravity_huber_k)
+    f_norm = np.linalg.norm(f_avg_b, axis=1)
+    for k in range(n_kf):
+        if m_h_norm[k] > 1e-6:
+            mag_model = gtsam.noiseModel.Robust.Create(
+                cauchy, gtsam.noiseModel.Isotropic.Sigma(3, params.mag_sigma_rad * float(m_h_norm[k])))
+            graph.add(gtsam.MagPoseFactorPose3(X(k), m_h[k], float(m_h_norm[k]), north, zero3, mag_model))
+        grav_model = gtsam.noiseModel.Robust.Create(
+            huber, gtsam.noiseModel.Isotropic.Sigma(3, params.nav_gravity_sigma_rad * float(f_norm[k])))
+        graph.add(gtsam.MagPoseFactorPose3(X(k), f_avg_b[k], float(f_norm[k]), up, zero3, grav_model))
+
+    values = gtsam.Values()
+    r0 = quat_to_matrix(first.q_nb_wxyz[kf])
+    for k in range(n_kf):
+        values.insert(X(k), gtsam.Pose3(gtsam.Rot3(r0[k]), zero3))
+        values.insert(V(k), zero3)
+    for i in range(n_nodes):
+        values.insert(B(i), gtsam.imuBias.ConstantBias(zero3, bias_g_kf[int(np.searchsorted(node, i))]))
+    lm = gtsam.LevenbergMarquardtParams()
+    lm.setOrderingType("METIS")
+    lm.setMaxIterations(params.max_iterations)
+    lm.setRelativeErrorTol(params.nav_relative_error_tol)
+    initial_error = float(graph.error(values))
+    opt = gtsam.LevenbergMarquardtOptimizer(graph, values, lm)
+    values = opt.optimize()
+    final_error = float(graph.error(values))
+
+    q_kf = matrix_to_quat(np.stack([values.atPose3(X(k)).rotation().matrix() for k in range(n_kf)]))
+    biases = [values.atConstantBias(B(i)) for i in range(n_nodes)]
+    bias_g = np.stack([b.gyroscope() for b in biases])[node]
+    def weak(g: Any) -> None:
+        pose_sigma = gtsam.noiseModel.Diagonal.Sigmas(np.r_[[10.0] * 3, [1e3] * 3])
+        for k in range(n_kf):
+            g.add(gtsam.PriorFactorPose3(X(k), values.atPose3(X(k)), pose_sigma))
+            g.add(gtsam.PriorFactorVector(V(k), values.atVector(V(k)), gtsam.noiseModel.Isotropic.Sigma(3, 1e3)))
+        for i in range(n_nodes):
+            g.add(gtsam.PriorFactorConstantBias(B(i), values.atConstantBias(B(i)),
+                                                gtsam.noiseModel.Isotropic.Sigma(6, 10.0)))
+
+    marg = att.marginals(graph, values, weak)
+    cov = np.empty((n_kf, 3, 3))
+    for k in progress(range(n_kf), "smooth: nav sigma", total=n_kf, unit="kf"):
+        cov[k] = marg.marginalCovariance(X(k))[:3, :3]  # Pose3 tangent: rotation first
+    bias_sig_node = np.stack([np.sqrt(np.maximum(np.diag(marg.marginalCovariance(B(i)))[3:], 0.0))
+                              for i in range(n_nodes)])
+    jac = att._euler_jacobian(q_kf)
+    cov_rpy = np.einsum("kij,kjl,kml->kim", jac, cov, jac)
+    sig_kf = np.sqrt(np.maximum(np.diagonal(cov_rpy, axis1=1, axis2=2), 0.0))
+    owner = np.minimum(np.searchsorted(kf, np.arange(n), side="right") - 1, n_kf - 2)
+    q_out = att._dense(q_kf, omega, dt, kf, t, bias_g)
+    return att.SmootherResult(
+        t_s=t, q_nb_wxyz=q_out,
+        sigma_rpy_rad=np.column_stack([np.interp(t, t_kf, sig_kf[:, i]) for i in range(3)]),
+        gyro_bias_rad_s=bias_g[owner],
+        gyro_bias_sigma_rad_s=np.column_stack([np.interp(t, t_kf, bias_sig_node[node][:, i]) for i in range(3)]),
+        keyframe_t_s=t_kf, iterations=first.iterations + int(opt.iterations()),
+        initial_error=initial_error, final_error=final_error, speed_source=first.speed_source,
+        hard_iron_ut=first.hard_iron_ut, field_n_ut=first.field_n_ut, gyro_matrix=first.gyro_matrix,
+        lever_arm_m=first.lever_arm_m, model="nav")
+
+
+def smooth_nav(run: Run, params: SmootherParams | None = None,
+               calibration: dict[str, Any] | None = None) -> att.SmootherResult:
+    """Smooth ``run`` with the navigation model (gaps and long runs as `smooth_attitude`)."""
+    return att.smooth_in_parts(run, params or SmootherParams(), calibration, _nav_part)
+
+
+def smooth(run: Run, params: SmootherParams | None = None, calibration: dict[str, Any] | None = None,
+           model: str = "auto") -> att.SmootherResult:
+    """Smooth ``run`` with ``model`` = attitude | nav | auto (see `choose_model`)."""
+    chosen = choose_model(run, model)
+    if chosen == "nav":
+        return smooth_nav(run, params, calibration)
+    return att.smooth_attitude(run, params, calibration)
