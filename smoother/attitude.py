@@ -382,6 +382,44 @@ def check_accelerometer_sign(run: Run, f_b: np.ndarray, mag_b: np.ndarray) -> fl
     return dip
 
 
+def interval_gyro(run: Run) -> np.ndarray:
+    """(N, 3) gyro rate for each interval [t_k, t_k+1], per ``gyro_sample_covers``."""
+    omega = run.omega_b_rad_s.copy()
+    if gyro_covers(run) == "previous_interval":
+        # sample k is the rate over [t_k-1, t_k]: the one for [t_k, t_k+1] is sample k + 1
+        omega = np.vstack([omega[1:], omega[-1:]])
+    return omega
+
+
+def calibrated_mag(run: Run, calibration: dict[str, Any] | None) -> np.ndarray:
+    """(N, 3) field at the IMU times [uT], calibrated = soft_iron @ (raw - hard_iron)."""
+    assert run.mag is not None
+    t_mag = run.mag["t"].to_numpy()
+    mag = np.column_stack([np.interp(run.t_s, t_mag, run.mag[c].to_numpy()) for c in ("mx", "my", "mz")])
+    cal_mag = (calibration or {}).get("mag") or {}
+    if "hard_iron_uT" in cal_mag:
+        mag = mag - np.asarray(cal_mag["hard_iron_uT"], dtype=np.float64)
+    if "soft_iron" in cal_mag:
+        mag = mag @ np.asarray(cal_mag["soft_iron"], dtype=np.float64).T
+    return mag
+
+
+def sample_intervals(t: np.ndarray) -> np.ndarray:
+    """(N,) dt_k = t_k+1 - t_k, the last one repeated."""
+    dt = np.empty(t.size)
+    dt[:-1] = np.diff(t)
+    dt[-1] = dt[-2]
+    return dt
+
+
+def bias_nodes(t_kf: np.ndarray, interval_s: float) -> tuple[np.ndarray, int, np.ndarray]:
+    """(node of each keyframe (K,), number of bias states, time of each state's first keyframe)."""
+    node = np.floor((t_kf - t_kf[0]) / interval_s).astype(np.int64)
+    node = np.concatenate([[0], np.cumsum(np.diff(node) > 0)])
+    n_nodes = int(node[-1]) + 1
+    return node, n_nodes, t_kf[np.searchsorted(node, np.arange(n_nodes))]
+
+
 def gyro_covers(run: Run) -> str:
     """Which interval a gyro sample describes (meta ``gyro_sample_covers``).
 
@@ -572,22 +610,11 @@ def _smooth_part(run: Run, params: SmootherParams, calibration: dict[str, Any] |
     t = run.t_s
     n = t.size
     fs = run.sample_rate_hz
-    omega_raw = run.omega_b_rad_s.copy()
-    if gyro_covers(run) == "previous_interval":
-        # sample k is the rate over [t_k-1, t_k]: the one for [t_k, t_k+1] is sample k + 1
-        omega_raw = np.vstack([omega_raw[1:], omega_raw[-1:]])
-    mt = run.mag["t"].to_numpy()
-    mag_raw = run.mag[["mx", "my", "mz"]].to_numpy()
-    mag = np.column_stack([np.interp(t, mt, mag_raw[:, i]) for i in range(3)])
+    omega_raw = interval_gyro(run)
+    mag = calibrated_mag(run, calibration)
     bias0 = np.zeros(3)
-    if calibration:
-        cal_mag = calibration.get("mag") or {}
-        if "hard_iron_uT" in cal_mag:
-            mag = mag - np.asarray(cal_mag["hard_iron_uT"], dtype=np.float64)
-        if "soft_iron" in cal_mag:
-            mag = mag @ np.asarray(cal_mag["soft_iron"], dtype=np.float64).T
-        if "gyro_bias_rad_s" in calibration:
-            bias0 = np.asarray(calibration["gyro_bias_rad_s"], dtype=np.float64)
+    if calibration and "gyro_bias_rad_s" in calibration:
+        bias0 = np.asarray(calibration["gyro_bias_rad_s"], dtype=np.float64)
     check_accelerometer_sign(run, run.f_b_m_s2, mag)
     n_rest = initial_rest(t, omega_raw, run.f_b_m_s2, params)
     if n_rest and not (calibration and "gyro_bias_rad_s" in calibration):
@@ -596,9 +623,7 @@ def _smooth_part(run: Run, params: SmootherParams, calibration: dict[str, Any] |
         bias0 = bias_start  # where the previous window left it
     decl = math.radians(float((run.meta.get("magnetic") or {}).get("declination_deg", 0.0)))
 
-    dt = np.empty(n)
-    dt[:-1] = np.diff(t)
-    dt[-1] = dt[-2]
+    dt = sample_intervals(t)
     step = max(1, round(fs / params.keyframe_rate_hz))
     kf = np.arange(0, n, step)
     if kf[-1] != n - 1:
@@ -620,10 +645,7 @@ def _smooth_part(run: Run, params: SmootherParams, calibration: dict[str, Any] |
     pim_params = gtsam.PreintegratedRotationParams()
     pim_params.setGyroscopeCovariance(np.eye(3) * params.gyro_noise_rad_s_rthz**2)
     # bias states: node[k] is the one keyframe k's interval uses; t_node its first keyframe's time
-    node = np.floor((t_kf - t_kf[0]) / params.bias_interval_s).astype(np.int64)
-    node = np.concatenate([[0], np.cumsum(np.diff(node) > 0)])
-    n_nodes = int(node[-1]) + 1
-    t_node = t_kf[np.searchsorted(node, np.arange(n_nodes))]
+    node, n_nodes, t_node = bias_nodes(t_kf, params.bias_interval_s)
     lm = gtsam.LevenbergMarquardtParams()
     lm.setOrderingType("METIS")
     lm.setMaxIterations(params.max_iterations)

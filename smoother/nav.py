@@ -79,30 +79,16 @@ def _nav_part(run: Run, params: SmootherParams, calibration: dict[str, Any] | No
     assert run.mag is not None
     t = run.t_s
     n = t.size
-    omega = run.omega_b_rad_s.copy()
-    if att.gyro_covers(run) == "previous_interval":
-        omega = np.vstack([omega[1:], omega[-1:]])
+    omega = att.interval_gyro(run)
     f_b = run.f_b_m_s2
     f_int = 0.5 * (f_b + np.vstack([f_b[1:], f_b[-1:]]))  # trapezoid over [t_k, t_k+1]
-    t_mag = run.mag["t"].to_numpy()
-    mag = np.column_stack([np.interp(t, t_mag, run.mag[c].to_numpy()) for c in ("mx", "my", "mz")])
-    if calibration:
-        cal_mag = calibration.get("mag") or {}
-        if "hard_iron_uT" in cal_mag:
-            mag = mag - np.asarray(cal_mag["hard_iron_uT"], dtype=np.float64)
-        if "soft_iron" in cal_mag:
-            mag = mag @ np.asarray(cal_mag["soft_iron"], dtype=np.float64).T
+    mag = att.calibrated_mag(run, calibration)
     decl = math.radians(float((run.meta.get("magnetic") or {}).get("declination_deg", 0.0)))
-    dt = np.empty(n)
-    dt[:-1] = np.diff(t)
-    dt[-1] = dt[-2]
+    dt = att.sample_intervals(t)
     kf = np.searchsorted(t, first.keyframe_t_s)
     t_kf = t[kf]
     n_kf = kf.size
-    node = np.floor((t_kf - t_kf[0]) / params.bias_interval_s).astype(np.int64)
-    node = np.concatenate([[0], np.cumsum(np.diff(node) > 0)])
-    n_nodes = int(node[-1]) + 1
-    t_node = t_kf[np.searchsorted(node, np.arange(n_nodes))]
+    node, n_nodes, t_node = att.bias_nodes(t_kf, params.bias_interval_s)
     bias_g_kf = first.gyro_bias_rad_s[kf]
     zero3 = np.zeros(3)
 
