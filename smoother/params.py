@@ -166,6 +166,13 @@ class SmootherParams:
     relative_error_tol: float = 1e-3
 
 
+#: Fields for which 0 is meaningful (a count of rounds, a gain or term switched off).
+ZERO_ALLOWED = frozenset({
+    "gyro_scale_error", "gravity_sigma_per_m_s2", "gravity_sigma_per_rad_s", "gravity_sigma_per_spread",
+    "gyro_scale_rounds", "lever_arm_rounds", "hard_iron_rounds", "window_rounds", "init_gain",
+})
+
+
 def load_params(path: str | os.PathLike[str] | None) -> SmootherParams:
     """Defaults, with the fields a TOML file gives replaced (checked)."""
     if path is None:
@@ -181,7 +188,10 @@ def load_params(path: str | os.PathLike[str] | None) -> SmootherParams:
         if isinstance(default, bool):
             if not isinstance(val, bool):
                 raise InputError(f"{src}: {key} = {val!r}, expected true or false")
-        elif isinstance(val, bool) or not isinstance(val, int | float) or not math.isfinite(val) or val <= 0:
-            raise InputError(f"{src}: {key} = {val!r}, expected a positive number")
+        elif isinstance(val, bool) or not isinstance(val, int | float) or not math.isfinite(val):
+            raise InputError(f"{src}: {key} = {val!r}, expected a number")
+        elif val < 0 or (val == 0 and key not in ZERO_ALLOWED):
+            raise InputError(f"{src}: {key} = {val!r}, expected a "
+                             f"{'number >= 0' if key in ZERO_ALLOWED else 'positive number'}")
         values[key] = int(val) if isinstance(default, int) and not isinstance(default, bool) else val
     return dataclasses.replace(SmootherParams(), **values)  # type: ignore[arg-type]

@@ -246,3 +246,20 @@ def test_broad_trial_accuracy(broad_dir: Path, trial: str, limit_deg: float):
     e = quat_multiply(res.q_nb_wxyz[ok], quat_conjugate(q_ref[ok]))
     total = np.degrees(2 * np.arccos(np.clip(np.abs(e[:, 0]), 0, 1)))
     assert np.sqrt(np.mean(total**2)) < limit_deg
+
+
+def test_params_file(tmp_path: Path):
+    from ahrsref.errors import InputError
+    from ahrsref.smoother import load_params
+
+    (tmp_path / "p.toml").write_text("gyro_scale_error = 0.0\nhard_iron_rounds = 1\nkeyframe_rate_hz = 20\n"
+                                     "use_speed = false\n")
+    p = load_params(tmp_path / "p.toml")
+    assert p.gyro_scale_error == 0.0 and p.hard_iron_rounds == 1 and p.keyframe_rate_hz == 20 and not p.use_speed
+    for bad, match in (("keyframe_rate_hz = 0", "keyframe_rate_hz = 0, expected a positive number"),
+                       ("hard_iron_rounds = -1", "expected a number >= 0"),
+                       ("use_speed = 1", "expected true or false"),
+                       ("gyro_noise_rad_s_rthz = 'x'", "expected a number")):
+        (tmp_path / "b.toml").write_text(bad + "\n")
+        with pytest.raises(InputError, match=match):
+            load_params(tmp_path / "b.toml")
