@@ -116,8 +116,8 @@ def _smooth_run(run_dir: Path, calibration: str | None, params_file: str | None,
 def _smooth_summary(result: Any, out: Path, cal: str) -> str:
     import numpy as np
 
-    bias_deg_h = np.degrees(result.gyro_bias_rad_s.mean(axis=0)) * 3600
-    sig = np.degrees(np.median(result.sigma_rpy_rad, axis=0))
+    bias_deg_h = np.degrees(np.nanmean(result.gyro_bias_rad_s, axis=0)) * 3600
+    sig = np.degrees(np.nanmedian(result.sigma_rpy_rad, axis=0))
     return (f"smooth: {result.model} model, {result.keyframe_t_s.size} keyframes, {result.iterations} iterations, "
             "graph error "
             f"{result.initial_error:.4g} -> {result.final_error:.4g}\n"

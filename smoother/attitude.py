@@ -62,8 +62,9 @@ from ahrsref.geometry import (
 from ahrsref.progress import progress
 from ahrsref.smoother.params import SmootherParams
 
-#: Most keyframes one window may hold (see `smooth_attitude`).
-MAX_WINDOW_KEYFRAMES = 50_000
+#: Most keyframes one window may hold (see `smooth_in_parts`): the navigation
+#: model has two variables a keyframe, and GTSAM's COLAMD fails near 120k.
+MAX_WINDOW_KEYFRAMES = 40_000
 
 
 @dataclass
@@ -209,7 +210,7 @@ def _complementary(q_meas: np.ndarray, steps: np.ndarray, gain: float, gate_rad:
 def _window_mean(values_n: np.ndarray, t: np.ndarray, t_kf: np.ndarray, half_s: float) -> np.ndarray:
     """Mean of ``values_n`` over ``[t_k - half, t_k + half]`` for each keyframe time."""
     c = np.vstack([np.zeros((1, values_n.shape[1])), np.cumsum(values_n, axis=0)])
-    lo = np.searchsorted(t, t_kf - half_s, side="left")
+    lo = np.minimum(np.searchsorted(t, t_kf - half_s, side="left"), t.size - 1)  # rounding can pass the end
     hi = np.searchsorted(t, t_kf + half_s, side="right")
     hi = np.maximum(hi, lo + 1)
     return (c[hi] - c[lo]) / (hi - lo)[:, None]
@@ -391,17 +392,31 @@ def interval_gyro(run: Run) -> np.ndarray:
     return omega
 
 
-def calibrated_mag(run: Run, calibration: dict[str, Any] | None) -> np.ndarray:
-    """(N, 3) field at the IMU times [uT], calibrated = soft_iron @ (raw - hard_iron)."""
+def calibrated_mag(run: Run, calibration: dict[str, Any] | None) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 3) field at the IMU times [uT], calibrated = soft_iron @ (raw - hard_iron),
+    and (N,) whether a field sample lies within ``max(1 s, 2 x its interval)``
+    (elsewhere the interpolation is only an extrapolation: no heading from it)."""
     assert run.mag is not None
+    t = run.t_s
     t_mag = run.mag["t"].to_numpy()
-    mag = np.column_stack([np.interp(run.t_s, t_mag, run.mag[c].to_numpy()) for c in ("mx", "my", "mz")])
+    if t_mag.size == 0 or t_mag[-1] < t[0] - 1.0 or t_mag[0] > t[-1] + 1.0:
+        raise InputError(f"{run.name}: the magnetometer has no sample in {t[0]:.2f}-{t[-1]:.2f} s "
+                         "(expected a field for the heading)")
+    mag = np.column_stack([np.interp(t, t_mag, run.mag[c].to_numpy()) for c in ("mx", "my", "mz")])
+    reach = max(1.0, 2.0 * float(np.median(np.diff(t_mag)))) if t_mag.size > 1 else 1.0
+    i = np.clip(np.searchsorted(t_mag, t), 1, max(t_mag.size - 1, 1))
+    nearest = np.minimum(np.abs(t - t_mag[i - 1]), np.abs(t_mag[np.minimum(i, t_mag.size - 1)] - t))
+    covered = nearest <= reach
     cal_mag = (calibration or {}).get("mag") or {}
     if "hard_iron_uT" in cal_mag:
         mag = mag - np.asarray(cal_mag["hard_iron_uT"], dtype=np.float64)
     if "soft_iron" in cal_mag:
         mag = mag @ np.asarray(cal_mag["soft_iron"], dtype=np.float64).T
-    return mag
+    if not covered.all():
+        warnings.warn(f"{run.name}: the magnetometer covers {100 * covered.mean():.0f} % of "
+                      f"{t[0]:.2f}-{t[-1]:.2f} s; no heading factor where it has no sample within {reach:g} s",
+                      AhrsrefWarning, stacklevel=3)
+    return mag, covered
 
 
 def sample_intervals(t: np.ndarray) -> np.ndarray:
@@ -489,7 +504,9 @@ def _slice_run(run: Run, i0: int, i1: int) -> Run:
 
     def part(df: Any) -> Any:
         tt = df["t"].to_numpy()
-        a, b = np.searchsorted(tt, [lo - 1.0, hi + 1.0])  # a margin for interpolation
+        # a margin for interpolation: 1 s, and at least one sample beyond each end
+        a = min(int(np.searchsorted(tt, lo - 1.0)), max(int(np.searchsorted(tt, lo, side="right")) - 1, 0))
+        b = max(int(np.searchsorted(tt, hi + 1.0)), int(np.searchsorted(tt, hi)) + 1)
         return df.iloc[a:b].reset_index(drop=True)
 
     return Run(imu=run.imu.iloc[i0:i1].reset_index(drop=True), meta=run.meta,
@@ -559,45 +576,62 @@ def smooth_in_parts(run: Run, params: SmootherParams, calibration: dict[str, Any
                       "smoothed as separate parts", AhrsrefWarning, stacklevel=2)
     parts: list[tuple[SmootherResult, int, int]] = []
     # GTSAM's default (COLAMD) ordering, which Marginals uses, overflows the
-    # stack near 120k variables (a segfault, GTSAM_NOTES pitfall 6): cap a window
-    window_s = min(params.window_s, MAX_WINDOW_KEYFRAMES / params.keyframe_rate_hz)
+    # stack near 120k variables (a segfault, GTSAM_NOTES pitfall 6): cap a
+    # window's keyframes, at the keyframe rate the sample rate really gives
+    step = max(1, round(run.sample_rate_hz / params.keyframe_rate_hz))
+    window_s = min(params.window_s, MAX_WINDOW_KEYFRAMES * step / run.sample_rate_hz)
     overlap_s = min(params.window_overlap_s, 0.25 * window_s)
-    windows: list[tuple[int, int, tuple[int, int] | None]] = []
-    for a, b in itertools.pairwise(bounds):
+    # (keep_from, keep_to, solve_from, solve_to, part): rows kept, rows solved; solve None = too short
+    windows: list[tuple[int, int, int | None, int | None, int]] = []
+    for part, (a, b) in enumerate(itertools.pairwise(bounds)):
+        a, b = int(a), int(b)
         span = t[b - 1] - t[a]
         if span < 2.0 / params.keyframe_rate_hz or b - a < 4:
-            windows.append((a, b, None))
+            windows.append((a, b, None, None, part))
             continue
-        if span <= window_s:
-            windows.append((a, b, (a, b)))
-            continue
-        # windows [s0, s1) overlapping; each keeps the rows between overlap midpoints
-        starts = np.arange(t[a], t[b - 1], window_s - overlap_s)
-        idx = [int(np.searchsorted(t, s0, side="left")) for s0 in starts]
-        ends = [int(np.searchsorted(t, s0 + window_s, side="left")) for s0 in starts]
-        idx = [max(i, a) for i in idx]
-        ends = [min(e, b) for e in ends]
-        keep = [a] + [int(np.searchsorted(t, 0.5 * (t[i1] + t[e0 - 1]))) for i1, e0 in zip(idx[1:], ends[:-1],
-                                                                                             strict=True)] + [b]
-        for w, (s0, e0) in enumerate(zip(idx, ends, strict=True)):
-            if keep[w] < keep[w + 1]:
-                windows.append((keep[w], keep[w + 1], (s0, e0)))
-            if e0 >= b:
-                break
+        for keep_from, keep_to, solve_from, solve_to in _window_spans(t, a, b, window_s, overlap_s):
+            windows.append((keep_from, keep_to, solve_from, solve_to, part))
     bias_prev: np.ndarray | None = None
-    for a, b, solve_span in progress(windows, "smooth: windows", total=len(windows), unit="window"):
-        if solve_span is None:
+    for w, (a, b, s0, e0, part) in enumerate(progress(windows, "smooth: windows", total=len(windows),
+                                                      unit="window")):
+        if s0 is None or e0 is None:
             warnings.warn(f"{run.name}: {t[b - 1] - t[a]:.2f} s between gaps is too short to smooth; "
                           "left NaN", AhrsrefWarning, stacklevel=2)
             parts.append((_nan_result(t[a:b]), 0, b - a))
             bias_prev = None
             continue
-        s0, e0 = solve_span
         sub_run = run if (s0, e0) == (0, t.size) else _slice_run(run, s0, e0)
         res = solve_part(sub_run, params, calibration, bias_prev)
         parts.append((res, a - s0, b - s0))
-        bias_prev = res.gyro_bias_rad_s[min(b - s0, e0 - s0) - 1] if e0 > b else None
+        nxt = windows[w + 1] if w + 1 < len(windows) else None
+        # the next window of the same part starts inside this one: hand over the bias there
+        bias_prev = (res.gyro_bias_rad_s[min(nxt[2] - s0, e0 - s0 - 1)] if nxt is not None and nxt[4] == part
+                     and nxt[2] is not None else None)
     return _concat(parts, t)
+
+
+def _window_spans(t: np.ndarray, a: int, b: int, window_s: float,
+                  overlap_s: float) -> list[tuple[int, int, int, int]]:
+    """Windows over rows [a, b): (keep_from, keep_to, solve_from, solve_to) each.
+
+    Windows are ``window_s`` long, start ``window_s - overlap_s`` apart, and
+    the last one ends at the part's end (so none is a sliver); each keeps the
+    rows between the middles of its overlaps, so the kept rows tile [a, b).
+    """
+    t_end = float(t[b - 1])
+    starts = [float(t[a])]
+    while starts[-1] + window_s < t_end:
+        nxt = starts[-1] + window_s - overlap_s
+        if nxt + window_s >= t_end:
+            nxt = t_end - window_s  # the last window: anchored to the end
+        starts.append(nxt)
+    solve_from = [min(max(int(np.searchsorted(t, s0, side="left")), a), b - 1) for s0 in starts]
+    solve_to = [min(int(np.searchsorted(t, s0 + window_s, side="right")), b) for s0 in starts]
+    solve_to[-1] = b
+    mids = [int(np.searchsorted(t, 0.5 * (starts[w + 1] + starts[w] + window_s))) for w in range(len(starts) - 1)]
+    keep = [a, *mids, b]
+    return [(keep[w], keep[w + 1], solve_from[w], solve_to[w]) for w in range(len(starts))
+            if keep[w] < keep[w + 1]]
 
 
 def _smooth_part(run: Run, params: SmootherParams, calibration: dict[str, Any] | None,
@@ -611,7 +645,7 @@ def _smooth_part(run: Run, params: SmootherParams, calibration: dict[str, Any] |
     n = t.size
     fs = run.sample_rate_hz
     omega_raw = interval_gyro(run)
-    mag = calibrated_mag(run, calibration)
+    mag, mag_covered = calibrated_mag(run, calibration)
     bias0 = np.zeros(3)
     if calibration and "gyro_bias_rad_s" in calibration:
         bias0 = np.asarray(calibration["gyro_bias_rad_s"], dtype=np.float64)
@@ -724,7 +758,7 @@ def _smooth_part(run: Run, params: SmootherParams, calibration: dict[str, Any] |
         d = -f_mwin_b / np.linalg.norm(f_mwin_b, axis=1, keepdims=True)
         m_h = m_avg_b - np.sum(m_avg_b * d, axis=1, keepdims=True) * d
         m_h_norm = np.linalg.norm(m_h, axis=1)
-        for k in np.flatnonzero(m_h_norm > 1e-6).tolist():
+        for k in np.flatnonzero((m_h_norm > 1e-6) & mag_covered[kf]).tolist():
             graph.add(gtsam.MagFactor1(X(k), m_h[k], float(m_h_norm[k]), north, zero3, gtsam.noiseModel.Robust.Create(
                 cauchy, gtsam.noiseModel.Isotropic.Sigma(3, params.mag_sigma_rad * float(m_h_norm[k])))))
         return graph, f_avg_b, m_avg_b

@@ -12,6 +12,18 @@ from ahrsref.config import read_json_object
 from ahrsref.errors import InputError
 
 
+def _refuse_near_misses(obj: dict[str, Any], keys: tuple[str, ...], prefix: str, src: Path) -> None:
+    """Other keys are allowed (DESIGN.md: "at least" these), but not a misspelling of one."""
+    def norm(k: str) -> str:
+        return k.lower().replace("_", "").replace("-", "")
+
+    for k in obj:
+        for want in keys:
+            if k != want and (norm(k) == norm(want) or (norm(k).startswith(norm(want)[:8]) and want not in obj)):
+                raise InputError(f"{src}: key {prefix}{k!r} looks like {prefix}{want!r} (the name, with its unit, "
+                                 "is case-sensitive)")
+
+
 def load_calibration(path: str | os.PathLike[str]) -> dict[str, Any]:
     """``{"mag": {"hard_iron_uT": [3], "soft_iron": [[3x3]]}, "gyro_bias_rad_s": [3]}``, checked.
 
@@ -30,11 +42,13 @@ def load_calibration(path: str | os.PathLike[str]) -> dict[str, Any]:
         out: list[Any] = a.tolist()
         return out
 
+    _refuse_near_misses(cal, ("mag", "gyro_bias_rad_s"), "", src)
     out: dict[str, Any] = {}
     mag = cal.get("mag")
     if mag is not None:
         if not isinstance(mag, dict):
             raise InputError(f"{src}: 'mag' must be an object")
+        _refuse_near_misses(mag, ("hard_iron_uT", "soft_iron"), "mag.", src)
         out["mag"] = {}
         if "hard_iron_uT" in mag:
             out["mag"]["hard_iron_uT"] = arr(mag["hard_iron_uT"], (3,), "mag.hard_iron_uT")

@@ -82,7 +82,7 @@ def _nav_part(run: Run, params: SmootherParams, calibration: dict[str, Any] | No
     omega = att.interval_gyro(run)
     f_b = run.f_b_m_s2
     f_int = 0.5 * (f_b + np.vstack([f_b[1:], f_b[-1:]]))  # trapezoid over [t_k, t_k+1]
-    mag = att.calibrated_mag(run, calibration)
+    mag, mag_covered = att.calibrated_mag(run, calibration)
     decl = math.radians(float((run.meta.get("magnetic") or {}).get("declination_deg", 0.0)))
     dt = att.sample_intervals(t)
     kf = np.searchsorted(t, first.keyframe_t_s)
@@ -137,7 +137,7 @@ def _nav_part(run: Run, params: SmootherParams, calibration: dict[str, Any] | No
     huber = gtsam.noiseModel.mEstimator.Huber.Create(params.gravity_huber_k)
     f_norm = np.linalg.norm(f_avg_b, axis=1)
     for k in range(n_kf):
-        if m_h_norm[k] > 1e-6:
+        if m_h_norm[k] > 1e-6 and mag_covered[kf[k]]:
             mag_model = gtsam.noiseModel.Robust.Create(
                 cauchy, gtsam.noiseModel.Isotropic.Sigma(3, params.mag_sigma_rad * float(m_h_norm[k])))
             graph.add(gtsam.MagPoseFactorPose3(X(k), m_h[k], float(m_h_norm[k]), north, zero3, mag_model))

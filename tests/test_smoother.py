@@ -263,3 +263,52 @@ def test_params_file(tmp_path: Path):
         (tmp_path / "b.toml").write_text(bad + "\n")
         with pytest.raises(InputError, match=match):
             load_params(tmp_path / "b.toml")
+
+
+def test_window_spans_tile_every_part():
+    from ahrsref.smoother.attitude import _window_spans
+
+    for n in range(700, 40001, 173):  # spans from 7 s to 400 s at 100 Hz
+        t = np.arange(n) * 0.01
+        for window_s, overlap_s in ((70.0, 17.5), (10.0, 0.001), (3600.0, 120.0)):
+            spans = _window_spans(t, 0, n, window_s, overlap_s)
+            assert spans[0][0] == 0 and spans[-1][1] == n
+            for (a, b, s0, e0), nxt in zip(spans, [*spans[1:], None], strict=True):
+                assert s0 <= a < b <= e0  # each window solves the rows it keeps
+                assert nxt is None or nxt[0] == b  # kept rows tile, none lost or twice
+            if len(spans) > 1:
+                assert min(e0 - s0 for _, _, s0, e0 in spans) >= 0.9 * window_s / 0.01  # no sliver window
+
+
+def test_windowing_edge_cases_solve():
+    cal = None
+    for duration, params in ((110.0, SmootherParams(window_s=70.0, window_overlap_s=20.0)),
+                             (30.0, SmootherParams(window_s=10.0, window_overlap_s=0.001)),
+                             (63.96, SmootherParams()), (7.99, SmootherParams())):
+        run = simulate("fms", seed=5, duration_s=duration).run
+        res = smooth_attitude(run, params, cal)
+        assert res.q_nb_wxyz.shape == (len(run.imu), 4) and np.isfinite(res.q_nb_wxyz).all(), duration
+
+
+def test_magnetometer_coverage(tmp_path: Path, capsys):
+    run = simulate("fms", seed=8, duration_s=40).run
+    short = Run(imu=run.imu, meta=run.meta, mag=run.mag[run.mag.t <= 20.0].reset_index(drop=True),
+                aiding=run.aiding)
+    with pytest.warns(AhrsrefWarning, match=r"magnetometer covers 5\d % of 0.00-40.00 s; no heading factor"):
+        res = smooth_attitude(short, calibration=true_calibration(run))
+    assert np.isfinite(res.q_nb_wxyz).all()
+    # a part (after a gap) with no field at all: one clear line, exit 2
+    keep = ~((run.t_s > 24.0) & (run.t_s < 26.0))
+    gapped = Run(imu=run.imu[keep].reset_index(drop=True), meta=run.meta,
+                 mag=run.mag[run.mag.t <= 22.0].reset_index(drop=True), aiding=run.aiding)
+    d = write_run(gapped, tmp_path / "run")
+    assert main(["smooth", str(d)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "the magnetometer has no sample in 26.00-40.00 s" in err[-1]
+
+
+def test_calibration_key_misspelled(tmp_path: Path, capsys):
+    d = write_run(simulate("fms", seed=1, duration_s=10).run, tmp_path / "run")
+    (d / "calibration.json").write_text('{"mag": {"hard_iron_ut": [1, 2, 3]}, "notes": "extra keys are fine"}')
+    assert main(["smooth", str(d)]) == 2
+    assert "key mag.'hard_iron_ut' looks like mag.'hard_iron_uT'" in capsys.readouterr().err
