@@ -124,6 +124,8 @@ def _smooth_summary(result: Any, out: Path, cal: str) -> str:
             f"smooth: mean gyro bias ({bias_deg_h[0]:.1f}, {bias_deg_h[1]:.1f}, {bias_deg_h[2]:.1f}) deg/h; "
             f"median sigma roll/pitch/yaw {sig[0]:.3f} / {sig[1]:.3f} / {sig[2]:.3f} deg; "
             f"speed: {result.speed_source}; calibration: {cal}\n"
+            f"smooth: gyro density used {result.gyro_noise_rad_s_rthz:.3g} rad/s/sqrt(Hz) (white noise at the "
+            f"starting rest: {result.gyro_noise_measured_rad_s_rthz:.3g})\n"
             f"smooth: wrote {out}")
 
 

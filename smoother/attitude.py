@@ -87,6 +87,8 @@ class SmootherResult:
         lever_arm_m: (3,) lever arm fitted by ``lever_arm_rounds`` (zero when not fitted).
         For a run solved in parts, these four come from the longest part.
         model: the model that produced it (attitude or nav).
+        gyro_noise_rad_s_rthz: the gyro density the graph used; and the white
+            noise measured over the starting rest (NaN without one).
     """
 
     t_s: np.ndarray
@@ -104,6 +106,8 @@ class SmootherResult:
     gyro_matrix: np.ndarray = field(default_factory=lambda: np.eye(3))
     lever_arm_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
     model: str = "attitude"
+    gyro_noise_rad_s_rthz: float = float("nan")
+    gyro_noise_measured_rad_s_rthz: float = float("nan")
 
     def table(self) -> Any:
         """The ``attitude/smoothed`` table (with bias columns ``bias_gx..`` [rad/s])."""
@@ -435,6 +439,15 @@ def bias_nodes(t_kf: np.ndarray, interval_s: float) -> tuple[np.ndarray, int, np
     return node, n_nodes, t_kf[np.searchsorted(node, np.arange(n_nodes))]
 
 
+def rest_noise_density(x: np.ndarray, fs: float) -> float:
+    """White-noise density [unit/sqrt(Hz)] of samples at rest: from first
+    differences (std(dx) / sqrt 2, largest axis) over sqrt(fs), which slow
+    motion barely touches (a vehicle cruising straight passes the rest test)."""
+    if x.shape[0] < 10:
+        return float("nan")
+    return float(np.diff(x, axis=0).std(axis=0).max() / math.sqrt(2.0 * fs))
+
+
 def gyro_covers(run: Run) -> str:
     """Which interval a gyro sample describes (meta ``gyro_sample_covers``).
 
@@ -539,6 +552,8 @@ def _concat(parts: list[tuple[SmootherResult, int, int]], t: np.ndarray) -> Smoo
     out.hard_iron_ut, out.field_n_ut = longest.hard_iron_ut, longest.field_n_ut
     out.gyro_matrix, out.lever_arm_m = longest.gyro_matrix, longest.lever_arm_m
     out.model = longest.model
+    out.gyro_noise_rad_s_rthz = longest.gyro_noise_rad_s_rthz
+    out.gyro_noise_measured_rad_s_rthz = parts[0][0].gyro_noise_measured_rad_s_rthz
     if out.q_nb_wxyz.shape[0] != t.size:  # pragma: no cover - a bug, not a user error
         raise AssertionError("stitched result does not cover the run")
     return out
@@ -655,6 +670,11 @@ def _smooth_part(run: Run, params: SmootherParams, calibration: dict[str, Any] |
         bias0 = omega_raw[:n_rest].mean(axis=0)  # the bias the gyro shows at rest
     elif bias_start is not None:
         bias0 = bias_start  # where the previous window left it
+    # the white noise the gyro shows at rest raises the density if it exceeds the
+    # parameter (which also carries the gyro's other errors: BROAD wanted 6x its
+    # white noise); it never lowers it
+    gyro_noise_measured = rest_noise_density(omega_raw[:n_rest], fs) if n_rest else float("nan")
+    gyro_noise = max(params.gyro_noise_rad_s_rthz, gyro_noise_measured) if n_rest else params.gyro_noise_rad_s_rthz
     decl = math.radians(float((run.meta.get("magnetic") or {}).get("declination_deg", 0.0)))
 
     dt = sample_intervals(t)
@@ -677,7 +697,7 @@ def _smooth_part(run: Run, params: SmootherParams, calibration: dict[str, Any] |
     huber = gtsam.noiseModel.mEstimator.Huber.Create(params.gravity_huber_k)
     cauchy = gtsam.noiseModel.mEstimator.Cauchy.Create(params.mag_cauchy_k)
     pim_params = gtsam.PreintegratedRotationParams()
-    pim_params.setGyroscopeCovariance(np.eye(3) * params.gyro_noise_rad_s_rthz**2)
+    pim_params.setGyroscopeCovariance(np.eye(3) * gyro_noise**2)
     # bias states: node[k] is the one keyframe k's interval uses; t_node its first keyframe's time
     node, n_nodes, t_node = bias_nodes(t_kf, params.bias_interval_s)
     lm = gtsam.LevenbergMarquardtParams()
@@ -729,9 +749,9 @@ def _smooth_part(run: Run, params: SmootherParams, calibration: dict[str, Any] |
         rate_kf = _window_mean(np.linalg.norm(omega, axis=1)[:, None] ** 2, t, t_kf + half_kf, half_kf)[:, 0]
         for k in progress(range(kf.size - 1), "smooth: build", total=kf.size - 1, unit="kf"):
             extra = params.gyro_scale_error**2 * rate_kf[k] * float(t_kf[k + 1] - t_kf[k])
-            if extra > 1e-3 * params.gyro_noise_rad_s_rthz**2:
+            if extra > 1e-3 * gyro_noise**2:
                 p_k = gtsam.PreintegratedRotationParams()
-                p_k.setGyroscopeCovariance(np.eye(3) * (params.gyro_noise_rad_s_rthz**2 + extra))
+                p_k.setGyroscopeCovariance(np.eye(3) * (gyro_noise**2 + extra))
                 pim = gtsam.PreintegratedAhrsMeasurements(p_k, bias0)
             else:
                 pim = gtsam.PreintegratedAhrsMeasurements(pim_params, bias0)
@@ -848,4 +868,5 @@ def _smooth_part(run: Run, params: SmootherParams, calibration: dict[str, Any] |
                           keyframe_t_s=t_kf, iterations=iterations, initial_error=initial_error,
                           final_error=final_error, speed_source=speed_source,
                           hard_iron_ut=hard_iron if params.hard_iron_rounds else np.full(3, np.nan),
-                          field_n_ut=field_n, gyro_matrix=gyro_matrix, lever_arm_m=lever_m)
+                          field_n_ut=field_n, gyro_matrix=gyro_matrix, lever_arm_m=lever_m,
+                          gyro_noise_rad_s_rthz=gyro_noise, gyro_noise_measured_rad_s_rthz=gyro_noise_measured)

@@ -93,7 +93,7 @@ def _nav_part(run: Run, params: SmootherParams, calibration: dict[str, Any] | No
     zero3 = np.zeros(3)
 
     pre = gtsam.PreintegrationParams.MakeSharedD(G0_M_S2)
-    pre.setGyroscopeCovariance(np.eye(3) * params.gyro_noise_rad_s_rthz**2)
+    pre.setGyroscopeCovariance(np.eye(3) * first.gyro_noise_rad_s_rthz**2)
     pre.setAccelerometerCovariance(np.eye(3) * params.nav_accel_noise_m_s2_rthz**2)
     pre.setIntegrationCovariance(np.eye(3) * params.nav_integration_sigma_m_s**2)
     bias_hat = gtsam.imuBias.ConstantBias(zero3, bias_g_kf[0])
@@ -192,7 +192,8 @@ def _nav_part(run: Run, params: SmootherParams, calibration: dict[str, Any] | No
         keyframe_t_s=t_kf, iterations=first.iterations + int(opt.iterations()),
         initial_error=initial_error, final_error=final_error, speed_source=first.speed_source,
         hard_iron_ut=first.hard_iron_ut, field_n_ut=first.field_n_ut, gyro_matrix=first.gyro_matrix,
-        lever_arm_m=first.lever_arm_m, model="nav")
+        lever_arm_m=first.lever_arm_m, model="nav", gyro_noise_rad_s_rthz=first.gyro_noise_rad_s_rthz,
+        gyro_noise_measured_rad_s_rthz=first.gyro_noise_measured_rad_s_rthz)
 
 
 def smooth_nav(run: Run, params: SmootherParams | None = None,

@@ -19,8 +19,11 @@ class SmootherParams:
     Attributes:
         keyframe_rate_hz: rotation keyframes per second. Default 10 (the
             GTSAM notes measured no gain from 100 Hz at 10x the cost).
-        gyro_noise_rad_s_rthz: gyro white-noise density [rad/s/sqrt(Hz)], the
-            AHRSFactor's preintegration covariance (N^2). Default 1.7e-4.
+        gyro_noise_rad_s_rthz: gyro noise density [rad/s/sqrt(Hz)] of the
+            AHRSFactor's preintegration covariance (N^2): a floor that also
+            carries the gyro's unmodelled errors; the white noise measured over a
+            starting rest replaces it when larger. Default 1e-3 (BROAD: 6x its
+            white noise did best).
         gyro_scale_error: gyro scale-factor and misalignment error as a fraction of
             the rate (1-sigma), modelled as extra white noise of density
             k |omega| sqrt(dt) over each keyframe interval dt. Default 0.01 (1 %).

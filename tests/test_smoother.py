@@ -312,3 +312,17 @@ def test_calibration_key_misspelled(tmp_path: Path, capsys):
     (d / "calibration.json").write_text('{"mag": {"hard_iron_ut": [1, 2, 3]}, "notes": "extra keys are fine"}')
     assert main(["smooth", str(d)]) == 2
     assert "key mag.'hard_iron_ut' looks like mag.'hard_iron_uT'" in capsys.readouterr().err
+
+
+def test_gyro_noise_from_the_starting_rest():
+    """The white noise measured over the first rest; it raises the density only when larger."""
+    from ahrsref.datasets.simulate import SensorModel
+
+    quiet = simulate("static", seed=3, duration_s=120).run
+    res = smooth_attitude(quiet)
+    assert abs(res.gyro_noise_measured_rad_s_rthz / 1.7e-4 - 1.0) < 0.1  # the simulated density
+    assert res.gyro_noise_rad_s_rthz == SmootherParams().gyro_noise_rad_s_rthz  # below the floor: unchanged
+    noisy = simulate("static", seed=3, duration_s=25, sensor=SensorModel(gyro_noise_rad_s_rthz=5e-3)).run  # all rest
+    res = smooth_attitude(noisy, SmootherParams(rest_gyro_std_rad_s=0.2))  # a rest test that fits this sensor
+    assert abs(res.gyro_noise_measured_rad_s_rthz / 5e-3 - 1.0) < 0.1
+    assert res.gyro_noise_rad_s_rthz == res.gyro_noise_measured_rad_s_rthz
