@@ -126,7 +126,19 @@ def _smooth_summary(result: Any, out: Path, cal: str) -> str:
             f"speed: {result.speed_source}; calibration: {cal}\n"
             f"smooth: gyro density used {result.gyro_noise_rad_s_rthz:.3g} rad/s/sqrt(Hz) (white noise at the "
             f"starting rest: {result.gyro_noise_measured_rad_s_rthz:.3g})\n"
-            f"smooth: wrote {out}")
+            + _mag_line(result) + f"smooth: wrote {out}")
+
+
+def _mag_line(result: Any) -> str:
+    import numpy as np
+
+    h, s, f = result.hard_iron_ut, result.hard_iron_sigma_ut, result.field_n_ut
+    if not np.isfinite(h).all():
+        return ""
+    sig = f" +- ({s[0]:.1f}, {s[1]:.1f}, {s[2]:.1f})" if np.isfinite(s).all() else ""
+    dip = np.degrees(np.arctan2(f[2], np.hypot(f[0], f[1])))
+    return (f"smooth: residual hard iron ({h[0]:.1f}, {h[1]:.1f}, {h[2]:.1f}){sig} uT; field "
+            f"{np.linalg.norm(f):.1f} uT, dip {dip:.1f} deg\n")
 
 
 def cmd_smooth(args: argparse.Namespace) -> int:

@@ -24,7 +24,7 @@ import numpy as np
 from ahrsref.datasets.broad import import_broad
 from ahrsref.geometry import attitude_enu_to_ned, quat_conjugate, quat_multiply
 from ahrsref.progress import set_quiet
-from ahrsref.smoother import choose_model, smooth
+from ahrsref.smoother import choose_model, load_params, smooth
 
 
 def broad_errors(q_est: np.ndarray, q_ref: np.ndarray, scored: np.ndarray) -> tuple[float, float, float]:
@@ -57,7 +57,11 @@ def peers(run) -> dict[str, np.ndarray]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("data", nargs="?", default=str(Path(__file__).resolve().parents[1].parent / "shared/data/broad"))
-    data = Path(ap.parse_args().data)
+    ap.add_argument("--params", help="smoother parameters (TOML), as `ahrsref smooth --params`")
+    ap.add_argument("--ahrsref-only", action="store_true", help="skip offlineVQF and VQF")
+    args = ap.parse_args()
+    data = Path(args.data)
+    params = load_params(args.params)
     set_quiet(True)
     rows: dict[str, list[tuple[float, float, float]]] = {"ahrsref": [], "offlineVQF": [], "VQF": []}
     print("Total / heading / inclination RMSE [deg], BROAD metric")
@@ -67,12 +71,12 @@ def main() -> None:
     for src in sorted(data.glob("*.hdf5")):
         run = import_broad(src)
         t0 = time.perf_counter()
-        res = smooth(run)  # model auto: nav for these (no speed stream)
+        res = smooth(run, params)  # model auto: nav for these (no speed stream)
         model = choose_model(run, "auto")
         elapsed = time.perf_counter() - t0
         q_ref = run.attitude["reference"][["qw", "qx", "qy", "qz"]].to_numpy()
         scored = run.scored["scored"].to_numpy()
-        estimates = {"ahrsref": res.q_nb_wxyz, **peers(run)}
+        estimates = {"ahrsref": res.q_nb_wxyz, **({} if args.ahrsref_only else peers(run))}
         cells = []
         for name in rows:
             if name in estimates:

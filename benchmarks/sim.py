@@ -1,7 +1,9 @@
 """Smoother accuracy on simulated profiles vs truth (issue 3's sim benchmark, attitude model).
 
-Run: python benchmarks/sim.py [--seed N]. The magnetometer is calibrated with
-the simulator's true hard/soft iron (calibration lands with its own issue).
+Run: python benchmarks/sim.py [--seed N] [--calibration true|soft|none]. By
+default the magnetometer is calibrated with the simulator's true hard and soft
+iron; ``soft`` gives only the soft iron and ``none`` nothing, so that the
+graph's own hard-iron states (``mag_states`` auto) have to find it.
 Prints a Markdown table: roll / pitch / heading RMS and max error, 3-sigma
 coverage, gyro-bias error (vs bias + Earth rate) in deg/h, smoothing time.
 """
@@ -16,23 +18,33 @@ import numpy as np
 from ahrsref.datasets.simulate import simulate
 from ahrsref.geometry import quat_to_euler_zyx, wrap_angle_deg
 from ahrsref.progress import set_quiet
-from ahrsref.smoother import smooth
+from ahrsref.smoother import load_params, smooth
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seed", type=int, default=21)
-    seed = ap.parse_args().seed
+    ap.add_argument("--calibration", choices=("true", "soft", "none"), default="true")
+    ap.add_argument("--params", help="smoother parameters (TOML), as `ahrsref smooth --params`")
+    args = ap.parse_args()
+    seed = args.seed
     set_quiet(True)
-    print("| profile | RMS roll / pitch / heading [deg] | max [deg] | 3-sigma coverage | bias err [deg/h] | time |")
-    print("|---|---|---|---|---|---|")
+    print(f"calibration: {args.calibration}\n")
+    print("| profile | RMS roll / pitch / heading [deg] | max [deg] | 3-sigma coverage | bias err [deg/h] "
+          "| hard iron est - true [uT] | time |")
+    print("|---|---|---|---|---|---|---|")
     for prof, cond in (("fms", "I"), ("fms", "II"), ("static", "I"), ("kinematic", "I")):
         sim = simulate(prof, seed=seed, condition=cond)
         run = sim.run
         truth_cal = run.meta["simulation"]
-        cal = {"mag": {"hard_iron_uT": truth_cal["hard_iron_uT"], "soft_iron": truth_cal["soft_iron"]}}
+        cal: dict | None = {"mag": {"hard_iron_uT": truth_cal["hard_iron_uT"], "soft_iron": truth_cal["soft_iron"]}}
+        if args.calibration == "soft":
+            cal = {"mag": {"soft_iron": truth_cal["soft_iron"]}}
+        elif args.calibration == "none":
+            cal = None
         t0 = time.perf_counter()
-        res = smooth(run, calibration=cal)  # model auto: attitude (the runs have aiding/speed)
+        # model auto: attitude (the runs have aiding/speed)
+        res = smooth(run, load_params(args.params), calibration=cal)
         elapsed = time.perf_counter() - t0
         q_true = run.attitude["truth"][["qw", "qx", "qy", "qz"]].to_numpy()
         err = wrap_angle_deg(np.degrees(quat_to_euler_zyx(res.q_nb_wxyz) - quat_to_euler_zyx(q_true)))[:, ::-1]
@@ -42,8 +54,15 @@ def main() -> None:
         b_err = res.gyro_bias_rad_s - sim.gyro_bias_rad_s - sim.earth_rate_b_rad_s
         b_rms = np.degrees(np.sqrt(np.mean(np.sum(b_err**2, axis=1)))) * 3600
         name = f"{prof} {cond}" if prof == "fms" else prof
+        h_true = np.asarray(truth_cal["hard_iron_uT"])
+        if args.calibration == "soft":  # the residual is then S @ h
+            h_true = np.asarray(truth_cal["soft_iron"]) @ h_true
+        h_err = res.hard_iron_ut - h_true if args.calibration != "true" else res.hard_iron_ut
+        h_cell = "n/a" if not np.isfinite(h_err).all() else (
+            f"{h_err[0]:+.2f}, {h_err[1]:+.2f}, {h_err[2]:+.2f} (sigma {res.hard_iron_sigma_ut[0]:.2f}, "
+            f"{res.hard_iron_sigma_ut[1]:.2f}, {res.hard_iron_sigma_ut[2]:.2f})")
         print(f"| {name} | {rms[0]:.3f} / {rms[1]:.3f} / {rms[2]:.3f} | {mx[0]:.2f} / {mx[1]:.2f} / {mx[2]:.2f} "
-              f"| {cov[0]:.0f} / {cov[1]:.0f} / {cov[2]:.0f} % | {b_rms:.1f} | {elapsed:.1f} s |")
+              f"| {cov[0]:.0f} / {cov[1]:.0f} / {cov[2]:.0f} % | {b_rms:.1f} | {h_cell} | {elapsed:.1f} s |")
 
 
 if __name__ == "__main__":

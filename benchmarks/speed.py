@@ -3,13 +3,15 @@
 Run: python benchmarks/speed.py [--hours 1 10]. Each length is simulated
 (`mission` profile, 100 Hz) into a temporary run folder first (not timed), with
 the simulator's true magnetometer calibration as RUN/calibration.json (the
-calibrate step of a real pipeline; an uncalibrated run takes up to 3x longer,
-as LM's robust heading factors fight the hard iron); then
+calibrate step of a real pipeline; ``--uncalibrated`` writes none, and the
+graph then estimates the hard iron); then
 a fresh Python process runs `ahrsref smooth` on it, so peak memory (max RSS of
 that process) belongs to the smoothing alone. Prints wall time, real-time
 factor, peak memory and the ratio of the longest to the shortest time.
-``--model nav`` drops the speed stream first (so that ``auto`` would also
-choose nav) and smooths with the navigation model.
+``--model nav`` smooths with the navigation model (the mission's speed and
+depth streams as body-frame velocity and depth); ``--drop-speed`` removes the
+speed stream and nominal speed first (the hand-held/lab form of the model,
+which ``auto`` would then choose).
 """
 
 from __future__ import annotations
@@ -32,30 +34,37 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--hours", type=float, nargs="+", default=[1.0, 10.0])
     ap.add_argument("--model", choices=("auto", "attitude", "nav"), default="auto")
+    ap.add_argument("--drop-speed", action="store_true", help="remove aiding/speed and meta.nominal_speed_m_s")
+    ap.add_argument("--uncalibrated", action="store_true",
+                    help="write no calibration.json: the graph then estimates the hard iron (mag_states auto)")
+    ap.add_argument("--params", help="smoother parameters (TOML), passed to `ahrsref smooth --params`")
     args = ap.parse_args()
     hours = args.hours
     set_quiet(True)
     exe = str(Path(sys.executable).with_name("ahrsref"))
     times = []
-    print(f"model {args.model}\n")
+    print(f"model {args.model}{', uncalibrated' if args.uncalibrated else ''}"
+          f"{', speed dropped' if args.drop_speed else ''}\n")
     print("| log | samples | wall time | real-time factor | peak memory |")
     print("|---|---|---|---|---|")
     with tempfile.TemporaryDirectory() as tmp:
         for h in hours:
             run_dir = Path(tmp) / f"run{h:g}h"
             run = simulate("mission", seed=1, duration_s=h * 3600.0).run
-            if args.model == "nav":
+            if args.drop_speed:
                 run.aiding = {}
                 run.meta = {k: v for k, v in run.meta.items() if k != "nominal_speed_m_s"}
             write_run(run, run_dir)
             truth = run.meta["simulation"]
-            (run_dir / "calibration.json").write_text(json.dumps(
-                {"mag": {"hard_iron_uT": truth["hard_iron_uT"], "soft_iron": truth["soft_iron"]}}))
+            if not args.uncalibrated:
+                (run_dir / "calibration.json").write_text(json.dumps(
+                    {"mag": {"hard_iron_uT": truth["hard_iron_uT"], "soft_iron": truth["soft_iron"]}}))
             n = len(run.imu)
             del run
             before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
             t0 = time.perf_counter()
-            subprocess.run([exe, "--quiet", "smooth", str(run_dir), "--model", args.model], check=True,
+            extra = ["--params", str(Path(args.params).resolve())] if args.params else []
+            subprocess.run([exe, "--quiet", "smooth", str(run_dir), "--model", args.model, *extra], check=True,
                            capture_output=True)
             wall = time.perf_counter() - t0
             peak_mb = max(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss, before) / 1024

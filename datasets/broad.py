@@ -81,6 +81,9 @@ def import_broad(path: str | os.PathLike[str]) -> Run:
         # measured: integrating sample k over [t_k-1, t_k] (as VQF, by BROAD's
         # authors, does) matches the optical reference; [t_k, t_k+1] lags it
         "gyro_sample_covers": "previous_interval",
+        # the trials' field is calibrated already: a sphere fit on the rotation trials
+        # (01-07, 21) finds a hard iron under 1 uT and a norm spread of 2-3.5 %
+        "magnetometer_calibrated": True,
         "source": {"format": "broad", "file": src.name, "info": info},
     }
     run = Run(imu=imu, meta=meta, mag=mag_df, attitude={"reference": ref}, scored=scored)

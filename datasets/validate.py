@@ -277,6 +277,9 @@ def validate_meta(meta: Any, source: str) -> dict[str, Any]:
     if covers not in GYRO_SAMPLE_COVERS:
         raise InputError(
             f"{source}: gyro_sample_covers {covers!r}, expected one of {', '.join(GYRO_SAMPLE_COVERS)}")
+    mag_cal = meta.get("magnetometer_calibrated", False)
+    if not isinstance(mag_cal, bool):
+        raise InputError(f"{source}: magnetometer_calibrated {mag_cal!r}, expected true or false")
     out = dict(meta)
     out.setdefault("name", "run")
     out["nav_frame"] = nav

@@ -60,6 +60,7 @@ from ahrsref.geometry import (
     quat_to_rotvec,
 )
 from ahrsref.progress import progress
+from ahrsref.smoother import factors
 from ahrsref.smoother.params import SmootherParams
 
 #: Most keyframes one window may hold (see `smooth_in_parts`): the navigation
@@ -81,8 +82,11 @@ class SmootherResult:
         keyframe_t_s: (K,) keyframe times [s].
         iterations: optimiser iterations; initial_error, final_error: graph errors.
         speed_source: where the centripetal correction's speed came from, or "none".
-        hard_iron_ut, field_n_ut: (3,) residual hard iron and nav-frame field
-            fitted by ``hard_iron_rounds`` (NaN when not fitted).
+        hard_iron_ut, field_n_ut: (3,) residual hard iron (on top of any
+            calibration) and nav-frame field [uT], graph states with
+            ``mag_states`` (and/or refitted by ``hard_iron_rounds``); NaN when
+            not estimated. hard_iron_sigma_ut: (3,) 1-sigma of that hard iron
+            (marginals; NaN without ``mag_states``).
         gyro_matrix: (3, 3) gyro correction (I + E) fitted by ``gyro_scale_rounds``.
         lever_arm_m: (3,) lever arm fitted by ``lever_arm_rounds`` (zero when not fitted).
         For a run solved in parts, these four come from the longest part.
@@ -103,6 +107,7 @@ class SmootherResult:
     speed_source: str
     hard_iron_ut: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
     field_n_ut: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    hard_iron_sigma_ut: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
     gyro_matrix: np.ndarray = field(default_factory=lambda: np.eye(3))
     lever_arm_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
     model: str = "attitude"
@@ -481,6 +486,32 @@ def marginals(graph: Any, values: Any, weak_priors: Any) -> Any:
         return gtsam.Marginals(regularised, values)
 
 
+def gauss_newton(graph: Any, values: Any, max_iterations: int, relative_error_tol: float) -> tuple[Any, int]:
+    """Minimise ``graph`` from ``values`` by Gauss-Newton (METIS ordering), halving
+    a step that raises the error; stop when an iteration lowers it by less than
+    ``relative_error_tol`` of itself. Returns (values, iterations)."""
+    import gtsam
+
+    ordering = gtsam.Ordering.MetisNonlinearFactorGraph(graph)
+    err = float(graph.error(values))
+    its = 0
+    while its < max_iterations:
+        its += 1
+        delta = graph.linearize(values).optimize(ordering)
+        for _ in range(8):
+            trial = values.retract(delta)
+            new = float(graph.error(trial))
+            if new <= err:
+                break
+            delta.scaleInPlace(0.5)
+        else:
+            break  # no step lowers the error: at the minimum to rounding
+        values, old, err = trial, err, new
+        if old - err <= relative_error_tol * old:
+            break
+    return values, its
+
+
 def _update_gyro_matrix(gyro_matrix: np.ndarray, omega: np.ndarray, dt: np.ndarray, kf: np.ndarray,
                         bias_kf: np.ndarray, q_kf: np.ndarray, baseline_kf: int) -> np.ndarray:
     """Least-squares update of the gyro correction matrix from a solution.
@@ -550,6 +581,7 @@ def _concat(parts: list[tuple[SmootherResult, int, int]], t: np.ndarray) -> Smoo
         speed_source=next((r.speed_source for r, _, _ in parts if r.speed_source != "none"), "none"))
     longest = max(parts, key=lambda p: p[2] - p[1])[0]
     out.hard_iron_ut, out.field_n_ut = longest.hard_iron_ut, longest.field_n_ut
+    out.hard_iron_sigma_ut = longest.hard_iron_sigma_ut
     out.gyro_matrix, out.lever_arm_m = longest.gyro_matrix, longest.lever_arm_m
     out.model = longest.model
     out.gyro_noise_rad_s_rthz = longest.gyro_noise_rad_s_rthz
@@ -654,6 +686,8 @@ def _smooth_part(run: Run, params: SmootherParams, calibration: dict[str, Any] |
     """Smooth one gap-free part (or window) of a run."""
     import gtsam
     from gtsam.symbol_shorthand import B, X
+    from gtsam.symbol_shorthand import F as FLD
+    from gtsam.symbol_shorthand import H as HI
 
     assert run.mag is not None
     t = run.t_s
@@ -661,6 +695,12 @@ def _smooth_part(run: Run, params: SmootherParams, calibration: dict[str, Any] |
     fs = run.sample_rate_hz
     omega_raw = interval_gyro(run)
     mag, mag_covered = calibrated_mag(run, calibration)
+    calibrated = "hard_iron_uT" in ((calibration or {}).get("mag") or {})
+    mag_states = params.mag_states == "on" or (
+        params.mag_states == "auto" and not calibrated and run.meta.get("magnetometer_calibrated") is not True)
+    hi_prior = params.hard_iron_prior_ut if calibrated else params.hard_iron_prior_uncalibrated_ut
+    field_init = np.zeros(2)
+    joint_graph: list[Any] = []  # build(..., mag_states=True) leaves the joint graph here
     bias0 = np.zeros(3)
     if calibration and "gyro_bias_rad_s" in calibration:
         bias0 = np.asarray(calibration["gyro_bias_rad_s"], dtype=np.float64)
@@ -719,7 +759,8 @@ def _smooth_part(run: Run, params: SmootherParams, calibration: dict[str, Any] |
         return f_b
 
     def build(omega: np.ndarray, mag: np.ndarray, f_b: np.ndarray,
-              frame: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[Any, np.ndarray, np.ndarray]:
+              frame: tuple[np.ndarray, np.ndarray] | None = None,
+              mag_states: bool = False) -> tuple[Any, np.ndarray, np.ndarray]:
         """The graph for gyro rates ``omega``; also the gravity and field averages.
 
         ``frame`` = (per-sample, per-keyframe) attitudes in which the windows
@@ -778,9 +819,39 @@ def _smooth_part(run: Run, params: SmootherParams, calibration: dict[str, Any] |
         d = -f_mwin_b / np.linalg.norm(f_mwin_b, axis=1, keepdims=True)
         m_h = m_avg_b - np.sum(m_avg_b * d, axis=1, keepdims=True) * d
         m_h_norm = np.linalg.norm(m_h, axis=1)
-        for k in np.flatnonzero((m_h_norm > 1e-6) & mag_covered[kf]).tolist():
-            graph.add(gtsam.MagFactor1(X(k), m_h[k], float(m_h_norm[k]), north, zero3, gtsam.noiseModel.Robust.Create(
-                cauchy, gtsam.noiseModel.Isotropic.Sigma(3, params.mag_sigma_rad * float(m_h_norm[k])))))
+        use = (m_h_norm > 1e-6) & mag_covered[kf]
+        joint = gtsam.NonlinearFactorGraph()
+        if mag_states:
+            joint.push_back(graph)  # the same gyro and gravity factors, shared
+        for k in np.flatnonzero(use).tolist():
+            graph.add(gtsam.MagFactor1(X(k), m_h[k], float(m_h_norm[k]), north, zero3,
+                                       gtsam.noiseModel.Robust.Create(cauchy, gtsam.noiseModel.Isotropic.Sigma(
+                                           3, params.mag_sigma_rad * float(m_h_norm[k])))))
+        if not mag_states:
+            return graph, f_avg_b, m_avg_b
+        joint_graph[:] = [joint]
+        graph_j = joint
+        # hard iron H(0) and field F(0) = (Bh, Bd) as variables (smoother/factors.py), at
+        # mag_state_rate_hz with the sigma scaled to carry the 10 Hz factors' information
+        r_dr = quat_to_matrix(q_dr).reshape(n, 9)
+        a_win = np.einsum("kji,kjl->kil", quat_to_matrix(q_dr_kf),
+                          _window_mean(r_dr, t, t_kf, half_m).reshape(-1, 3, 3))
+        every = max(1, round(params.keyframe_rate_hz / params.mag_state_rate_hz))
+        scale = math.sqrt(every)
+        north_v = np.array([math.cos(decl), math.sin(decl), 0.0])
+        huber_v = gtsam.noiseModel.mEstimator.Huber.Create(params.gravity_huber_k)
+        vert_model = gtsam.noiseModel.Robust.Create(
+            huber_v, gtsam.noiseModel.Isotropic.Sigma(1, params.mag_vertical_sigma_ut * scale))
+        for k in np.flatnonzero(use)[::every].tolist():
+            graph_j.add(factors.heading_factor(X(k), HI(0), FLD(0), m_avg_b[k], a_win[k], d[k], north_v,
+                                             gtsam.noiseModel.Robust.Create(cauchy, gtsam.noiseModel.Isotropic.Sigma(
+                                                 3, params.mag_sigma_rad * float(m_h_norm[k]) * scale))))
+            graph_j.add(factors.vertical_factor(HI(0), FLD(0), m_avg_b[k], a_win[k], d[k], vert_model))
+        graph_j.add(gtsam.PriorFactorVector(HI(0), zero3, gtsam.noiseModel.Isotropic.Sigma(3, hi_prior)))
+        field0 = np.array([np.median(m_h_norm[use]) if use.any() else 1.0,
+                           np.median(np.sum(m_avg_b * d, axis=1)[use]) if use.any() else 0.0])
+        graph_j.add(gtsam.PriorFactorVector(FLD(0), field0, gtsam.noiseModel.Isotropic.Sigma(2, 1e3)))
+        field_init[:] = field0
         return graph, f_avg_b, m_avg_b
 
     # gyro correction: omega_true = (I + E) omega_raw - bias, E re-estimated between solves
@@ -797,7 +868,9 @@ def _smooth_part(run: Run, params: SmootherParams, calibration: dict[str, Any] |
     lever_a = lever_arm_matrix(omega_raw, t) if params.lever_arm_rounds else None
     for rnd in range(len(actions) + 1):
         omega = omega_raw @ gyro_matrix.T
-        graph, f_avg_b, m_avg_b = build(omega, mag - hard_iron, specific_force(omega, lever_m), frame)
+        last = rnd == len(actions)
+        graph, f_avg_b, m_avg_b = build(omega, mag - hard_iron, specific_force(omega, lever_m), frame,
+                                        mag_states=mag_states and last)
         if values is None:
             # initial values: the gyro pulled gently toward TRIAD(gravity, field) at
             # each keyframe (TRIAD alone starts the robust heading factors on
@@ -814,9 +887,13 @@ def _smooth_part(run: Run, params: SmootherParams, calibration: dict[str, Any] |
             for i in range(n_nodes):
                 values.insert(B(i), bias0)
             initial_error = float(graph.error(values))
-        opt = gtsam.LevenbergMarquardtOptimizer(graph, values, lm)
-        values = opt.optimize()
-        iterations += int(opt.iterations())
+        # with magnetometer states the last solve is the Gauss-Newton below: from the
+        # same start it reached the LM-then-GN solution in half the time (BROAD mean
+        # total 2.04 vs 2.03 deg with states forced on; simulated runs identical)
+        if not (mag_states and last):
+            opt = gtsam.LevenbergMarquardtOptimizer(graph, values, lm)
+            values = opt.optimize()
+            iterations += int(opt.iterations())
         final_error = float(graph.error(values))
         if rnd == len(actions):
             break
@@ -837,6 +914,16 @@ def _smooth_part(run: Run, params: SmootherParams, calibration: dict[str, Any] |
         else:  # average the next windows in the solved attitude instead of the raw gyro's
             frame = (_dense(q_sol, omega, dt, kf, t, bias_kf), q_sol)
     graph_final = graph
+    if mag_states:
+        # the hard iron and the field join the graph; GTSAM's optimisers would call
+        # the Python factors with copied Values (GTSAM_NOTES pitfall 5), so a
+        # Gauss-Newton loop driven from here solves it
+        graph_final = joint_graph[0]
+        values.insert(HI(0), zero3)
+        values.insert(FLD(0), field_init.copy())
+        values, its = gauss_newton(graph_final, values, params.max_iterations, params.relative_error_tol)
+        iterations += its
+        final_error = float(graph_final.error(values))
     r_est = np.stack([values.atRot3(X(k)).matrix() for k in range(kf.size)])
 
     q_kf = matrix_to_quat(r_est)
@@ -847,8 +934,17 @@ def _smooth_part(run: Run, params: SmootherParams, calibration: dict[str, Any] |
             g.add(gtsam.PriorFactorRot3(X(k), values.atRot3(X(k)), gtsam.noiseModel.Isotropic.Sigma(3, 10.0)))
         for i in range(n_nodes):
             g.add(gtsam.PriorFactorVector(B(i), values.atVector(B(i)), gtsam.noiseModel.Isotropic.Sigma(3, 10.0)))
+        if mag_states:
+            g.add(gtsam.PriorFactorVector(HI(0), values.atVector(HI(0)), gtsam.noiseModel.Isotropic.Sigma(3, 1e3)))
+            g.add(gtsam.PriorFactorVector(FLD(0), values.atVector(FLD(0)), gtsam.noiseModel.Isotropic.Sigma(2, 1e3)))
 
     marg = marginals(graph_final, values, weak)
+    hard_iron_sigma = np.full(3, np.nan)
+    if mag_states:
+        hard_iron = hard_iron + values.atVector(HI(0))
+        hard_iron_sigma = np.sqrt(np.maximum(np.diag(marg.marginalCovariance(HI(0))), 0.0))
+        bh, bd = values.atVector(FLD(0))
+        field_n = np.array([bh * math.cos(decl), bh * math.sin(decl), bd])
     cov = np.empty((kf.size, 3, 3))
     for k in progress(range(kf.size), "smooth: sigma", total=kf.size, unit="kf"):
         cov[k] = marg.marginalCovariance(X(k))
@@ -867,6 +963,7 @@ def _smooth_part(run: Run, params: SmootherParams, calibration: dict[str, Any] |
                           gyro_bias_sigma_rad_s=bias_sig,
                           keyframe_t_s=t_kf, iterations=iterations, initial_error=initial_error,
                           final_error=final_error, speed_source=speed_source,
-                          hard_iron_ut=hard_iron if params.hard_iron_rounds else np.full(3, np.nan),
-                          field_n_ut=field_n, gyro_matrix=gyro_matrix, lever_arm_m=lever_m,
+                          hard_iron_ut=hard_iron if params.hard_iron_rounds or mag_states else np.full(3, np.nan),
+                          hard_iron_sigma_ut=hard_iron_sigma, field_n_ut=field_n, gyro_matrix=gyro_matrix,
+                          lever_arm_m=lever_m,
                           gyro_noise_rad_s_rthz=gyro_noise, gyro_noise_measured_rad_s_rthz=gyro_noise_measured)

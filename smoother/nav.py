@@ -13,9 +13,21 @@ solution gives the initial rotations and gyro bias. Graph (built-in factors only
   end samples (trapezoid).
 * bias random walk (``BetweenFactorConstantBias``), a prior on ``B(0)``.
 * zero velocity (``PriorFactorVector`` on ``V(k)``) where the rest detector
-  fires; a weak bounded-motion prior on the position
-  (``PoseTranslationPrior3D``, every 1 / ``nav_bounded_rate_hz`` s, rotation
-  free) for hand-held and lab runs, and the first position pinned (gauge).
+  fires (with a speed source, only where the speed is near zero: a vehicle
+  cruising straight passes the rest test); the first position pinned (gauge,
+  at the first depth when there is one).
+* hand-held and lab runs (no speed source): a weak bounded-motion prior on the
+  position (``PoseTranslationPrior3D``, every 1 / ``nav_bounded_rate_hz`` s,
+  rotation free).
+* vehicles (a speed source): the body-frame velocity (speed ahead, zero
+  sideways and down, ``nav_*_sigma_m_s``) as nav-frame velocity priors rotated
+  by the attitude (built-in ``PriorFactorVector`` with a full covariance,
+  linearised at the attitude model's solution and renewed once from the
+  navigation solution), and aiding/depth as the NED z
+  (``PoseTranslationPrior3D`` with loose x, y), every 1 / ``nav_aiding_rate_hz`` s.
+  The weak gravity factors then use the specific force less the centripetal
+  term, as the attitude model does (without it a steady fms turn tilted roll
+  by 0.28 deg).
 * heading and weak gravity factors: ``MagPoseFactorPose3`` (the Pose3 form of
   ``MagFactor1``: sign-aware) on the same window averages as the attitude model.
 
@@ -42,16 +54,29 @@ def choose_model(run: Run, requested: str) -> str:
     """``attitude`` or ``nav`` for ``requested`` = attitude | nav | auto.
 
     auto: ``nav`` unless the run has a forward-speed source (aiding/speed or
-    meta.nominal_speed_m_s): a vehicle's accelerations are then removed from
-    the specific force by the attitude model's speed correction, and the
-    navigation model's bounded-motion prior (built for hand-held and lab data,
-    where it lowered BROAD's inclination) would be wrong for a moving vehicle.
+    meta.nominal_speed_m_s). With one, the attitude model removes the vehicle's
+    accelerations from the specific force by the speed correction, and the
+    navigation model (body-frame velocity and depth instead of the
+    bounded-motion prior) does no better for 3-5 x the time. Measured on
+    simulated runs with the true calibration, roll / pitch / heading RMS [deg],
+    attitude vs nav: mission 900 s 0.066/0.099/0.134 vs 0.040/0.098/0.111,
+    kinematic 0.020/0.062/0.101 vs 0.013/0.060/0.081, fms I
+    0.042/0.047/0.048 vs 0.062/0.047/0.039. Without a speed source (hand-held
+    or lab data) the navigation model lowered BROAD's inclination (0.56 -> 0.52 deg).
     """
     if requested in ("attitude", "nav"):
         return requested
     nominal = run.meta.get("nominal_speed_m_s")
     has_speed = "speed" in run.aiding or (isinstance(nominal, int | float) and nominal > 0)
     return "attitude" if has_speed else "nav"
+
+
+def _depth(run: Run, t: np.ndarray) -> np.ndarray | None:
+    """aiding/depth [m, positive down] at ``t`` (None without it)."""
+    if "depth" not in run.aiding or len(run.aiding["depth"]) < 2:
+        return None
+    d = run.aiding["depth"]
+    return np.interp(t, d["t"].to_numpy(), d["depth_m"].to_numpy())
 
 
 def _rest_keyframes(t: np.ndarray, omega: np.ndarray, f_b: np.ndarray, t_kf: np.ndarray,
@@ -83,6 +108,8 @@ def _nav_part(run: Run, params: SmootherParams, calibration: dict[str, Any] | No
     f_b = run.f_b_m_s2
     f_int = 0.5 * (f_b + np.vstack([f_b[1:], f_b[-1:]]))  # trapezoid over [t_k, t_k+1]
     mag, mag_covered = att.calibrated_mag(run, calibration)
+    if np.isfinite(first.hard_iron_ut).all():
+        mag = mag - first.hard_iron_ut  # the attitude model's estimate of the residual
     decl = math.radians(float((run.meta.get("magnetic") or {}).get("declination_deg", 0.0)))
     dt = att.sample_intervals(t)
     kf = np.searchsorted(t, first.keyframe_t_s)
@@ -112,18 +139,47 @@ def _nav_part(run: Run, params: SmootherParams, calibration: dict[str, Any] | No
             B(i), B(i + 1), gtsam.imuBias.ConstantBias(), gtsam.noiseModel.Diagonal.Sigmas(
                 np.r_[[params.nav_accel_bias_rw_m_s2_rts * s] * 3,
               [params.nav_gyro_bias_rw_rad_s_rts * s] * 3])))
-    graph.add(gtsam.PoseTranslationPrior3D(X(0), zero3, gtsam.noiseModel.Isotropic.Sigma(3, 1e-3)))
-    every = max(1, round(params.keyframe_rate_hz / params.nav_bounded_rate_hz))
-    bound = gtsam.noiseModel.Isotropic.Sigma(3, params.nav_bounded_position_m)
-    for k in range(0, n_kf, every):
-        graph.add(gtsam.PoseTranslationPrior3D(X(k), zero3, bound))
+    speed, _, _ = att._speed(run, t_kf, params)
+    depth = _depth(run, t_kf)
+    p0 = np.array([0.0, 0.0, depth[0] if depth is not None else 0.0])
+    graph.add(gtsam.PoseTranslationPrior3D(X(0), p0, gtsam.noiseModel.Isotropic.Sigma(3, 1e-3)))
+    r0 = quat_to_matrix(first.q_nb_wxyz[kf])
+    v_init = np.zeros((n_kf, 3))
+    if speed is None:
+        # hand-held or lab data: a weak bounded-motion prior
+        every = max(1, round(params.keyframe_rate_hz / params.nav_bounded_rate_hz))
+        bound = gtsam.noiseModel.Isotropic.Sigma(3, params.nav_bounded_position_m)
+        for k in range(0, n_kf, every):
+            graph.add(gtsam.PoseTranslationPrior3D(X(k), zero3, bound))
+    else:
+        v_init[:, 0] = speed
+        v_init = np.einsum("kij,kj->ki", r0, v_init)
+    still = _rest_keyframes(t, omega, f_b, t_kf, bias_g_kf, params)
+    if speed is not None:
+        still &= speed < params.rest_speed_m_s  # a vehicle cruising straight passes the rest test
     zupt = gtsam.noiseModel.Isotropic.Sigma(3, params.nav_zupt_sigma_m_s)
-    for k in np.flatnonzero(_rest_keyframes(t, omega, f_b, t_kf, bias_g_kf, params)).tolist():
+    for k in np.flatnonzero(still).tolist():
         graph.add(gtsam.PriorFactorVector(V(k), zero3, zupt))
+    every = max(1, round(params.keyframe_rate_hz / params.nav_aiding_rate_hz))
+    if depth is not None:  # NED z is depth
+        depth_model = gtsam.noiseModel.Diagonal.Sigmas(np.array([1e4, 1e4, params.nav_depth_sigma_m]))
+        for k in range(0, n_kf, every):
+            graph.add(gtsam.PoseTranslationPrior3D(X(k), np.array([0.0, 0.0, depth[k]]), depth_model))
+    body_vel_keys = np.arange(0, n_kf, every) if speed is not None else np.zeros(0, dtype=np.int64)
+    body_sig = np.array([params.nav_speed_sigma_m_s, params.nav_lateral_sigma_m_s, params.nav_vertical_sigma_m_s])
 
     # heading and weak gravity: the attitude model's window averages, sign-aware factors
     q_dr, q_dr_kf = att._chain(omega, dt, kf, bias_g_kf[0])
-    f_n = quat_rotate(q_dr, f_b)
+    f_grav = f_b
+    speed_s, speed_rate_s, _ = att._speed(run, t, params)
+    if speed_s is not None and speed_rate_s is not None:
+        # a vehicle in a steady turn: the window average holds its centripetal
+        # acceleration, which would tilt the weak gravity factors (fms: 0.28 deg of roll)
+        v_b = np.zeros((n, 3))
+        v_b[:, 0] = speed_s
+        f_grav = f_b - np.cross(omega - bias_g_kf[0], v_b)
+        f_grav[:, 0] -= speed_rate_s
+    f_n = quat_rotate(q_dr, f_grav)
     half_g, half_m = params.gravity_window_s / 2, params.mag_window_s / 2
     f_avg_b = quat_rotate(quat_conjugate(q_dr_kf), att._window_mean(f_n, t, t_kf, half_g))
     f_mwin_b = quat_rotate(quat_conjugate(q_dr_kf), att._window_mean(f_n, t, t_kf, half_m))
@@ -145,27 +201,52 @@ def _nav_part(run: Run, params: SmootherParams, calibration: dict[str, Any] | No
             huber, gtsam.noiseModel.Isotropic.Sigma(3, params.nav_gravity_sigma_rad * float(f_norm[k])))
         graph.add(gtsam.MagPoseFactorPose3(X(k), f_avg_b[k], float(f_norm[k]), up, zero3, grav_model))
 
+    def body_velocity(graph: Any, r_nb: np.ndarray) -> Any:
+        """The vehicle's body-frame velocity (speed ahead, near zero sideways and
+        down) as nav-frame velocity priors, rotated by the attitude ``r_nb``: a
+        linearisation in the attitude (its error, ~0.1 deg, moves them by mm/s),
+        renewed once from the solution."""
+        g = graph.clone()
+        cov_b = np.diag(body_sig**2)
+        assert speed is not None
+        for k in body_vel_keys.tolist():
+            v_b = np.array([speed[k], 0.0, 0.0])
+            g.add(gtsam.PriorFactorVector(V(k), r_nb[k] @ v_b, gtsam.noiseModel.Gaussian.Covariance(
+                r_nb[k] @ cov_b @ r_nb[k].T)))
+        return g
+
     values = gtsam.Values()
-    r0 = quat_to_matrix(first.q_nb_wxyz[kf])
+    dt_kf = np.diff(t_kf, prepend=t_kf[0])
+    p_init = p0 + np.cumsum(v_init * dt_kf[:, None], axis=0)
     for k in range(n_kf):
-        values.insert(X(k), gtsam.Pose3(gtsam.Rot3(r0[k]), zero3))
-        values.insert(V(k), zero3)
+        values.insert(X(k), gtsam.Pose3(gtsam.Rot3(r0[k]), p_init[k]))
+        values.insert(V(k), v_init[k])
     for i in range(n_nodes):
         values.insert(B(i), gtsam.imuBias.ConstantBias(zero3, bias_g_kf[int(np.searchsorted(node, i))]))
     lm = gtsam.LevenbergMarquardtParams()
     lm.setOrderingType("METIS")
     lm.setMaxIterations(params.max_iterations)
     lm.setRelativeErrorTol(params.nav_relative_error_tol)
+    base_graph = graph
+    if body_vel_keys.size:
+        graph = body_velocity(base_graph, r0)
     initial_error = float(graph.error(values))
     opt = gtsam.LevenbergMarquardtOptimizer(graph, values, lm)
     values = opt.optimize()
+    iterations = int(opt.iterations())
+    if body_vel_keys.size:
+        r1 = np.stack([values.atPose3(X(k)).rotation().matrix() for k in range(n_kf)])
+        graph = body_velocity(base_graph, r1)
+        opt = gtsam.LevenbergMarquardtOptimizer(graph, values, lm)
+        values = opt.optimize()
+        iterations += int(opt.iterations())
     final_error = float(graph.error(values))
 
     q_kf = matrix_to_quat(np.stack([values.atPose3(X(k)).rotation().matrix() for k in range(n_kf)]))
     biases = [values.atConstantBias(B(i)) for i in range(n_nodes)]
     bias_g = np.stack([b.gyroscope() for b in biases])[node]
     def weak(g: Any) -> None:
-        pose_sigma = gtsam.noiseModel.Diagonal.Sigmas(np.r_[[10.0] * 3, [1e3] * 3])
+        pose_sigma = gtsam.noiseModel.Diagonal.Sigmas(np.r_[[10.0] * 3, [params.nav_weak_position_m] * 3])
         for k in range(n_kf):
             g.add(gtsam.PriorFactorPose3(X(k), values.atPose3(X(k)), pose_sigma))
             g.add(gtsam.PriorFactorVector(V(k), values.atVector(V(k)), gtsam.noiseModel.Isotropic.Sigma(3, 1e3)))
@@ -189,9 +270,10 @@ def _nav_part(run: Run, params: SmootherParams, calibration: dict[str, Any] | No
         sigma_rpy_rad=np.column_stack([np.interp(t, t_kf, sig_kf[:, i]) for i in range(3)]),
         gyro_bias_rad_s=bias_g[owner],
         gyro_bias_sigma_rad_s=np.column_stack([np.interp(t, t_kf, bias_sig_node[node][:, i]) for i in range(3)]),
-        keyframe_t_s=t_kf, iterations=first.iterations + int(opt.iterations()),
+        keyframe_t_s=t_kf, iterations=first.iterations + iterations,
         initial_error=initial_error, final_error=final_error, speed_source=first.speed_source,
-        hard_iron_ut=first.hard_iron_ut, field_n_ut=first.field_n_ut, gyro_matrix=first.gyro_matrix,
+        hard_iron_ut=first.hard_iron_ut, hard_iron_sigma_ut=first.hard_iron_sigma_ut, field_n_ut=first.field_n_ut,
+        gyro_matrix=first.gyro_matrix,
         lever_arm_m=first.lever_arm_m, model="nav", gyro_noise_rad_s_rthz=first.gyro_noise_rad_s_rthz,
         gyro_noise_measured_rad_s_rthz=first.gyro_noise_measured_rad_s_rthz)
 

@@ -67,6 +67,26 @@ class SmootherParams:
             magnetometer before solving again. Default 1.
         hard_iron_prior_ut: sigma of the zero-mean prior on that hard iron [uT].
             Default 1 (a loose one lets a run with little rotation push it astray).
+        mag_states: ``on``: the hard iron (body, uT) and the field (horizontal
+            and down components, so the dip) are graph variables, with
+            ahrsref's own factors (smoother/factors.py); ``off``: the field is
+            taken as calibrated and only its horizontal direction is used;
+            ``auto`` (default): ``on`` unless the magnetometer is calibrated (a
+            calibration with ``mag.hard_iron_uT``, or meta.json
+            ``magnetometer_calibrated: true``). Measured: on uncalibrated
+            simulated runs (hard iron [12, -7, 4] uT) ``on`` takes the heading
+            RMS from 13-27 deg to 0.04-0.22 deg; on BROAD, whose field is
+            calibrated, a free residual hard iron made the mean total worse
+            (1.53 -> 2.03 deg at a 1 uT prior, 5.09 at 20 uT): where the motion
+            cannot separate it from heading, it trades against the heading.
+        mag_state_rate_hz: how often [Hz] those (Python) magnetometer factors
+            are placed; their sigma is scaled by sqrt(keyframe rate / this) so
+            they carry the information of one factor a keyframe. Default 1.
+        mag_vertical_sigma_ut: sigma of the field's down component against
+            the accelerometer's down [uT] (Huber). Default 1.
+        hard_iron_prior_uncalibrated_ut: sigma of the zero-mean hard-iron prior
+            of an uncalibrated magnetometer [uT]; with a calibration,
+            ``hard_iron_prior_ut`` holds the residual. Default 20.
         window_rounds: how many times the gravity and field windows are
             re-averaged in the solved attitude (instead of the raw gyro's dead
             reckoning) and the graph solved again. Default 1.
@@ -107,6 +127,22 @@ class SmootherParams:
             position near the start within this sigma [m], applied this often
             [Hz]. Defaults 0.5 m at 1 Hz (at every 10 Hz keyframe it, or any
             velocity prior, over-constrained hand motion on BROAD).
+        nav_speed_sigma_m_s, nav_lateral_sigma_m_s, nav_vertical_sigma_m_s: a
+            vehicle's body-frame velocity in the navigation model (runs with a
+            forward-speed source): speed ahead from the source, zero sideways
+            and down, with these sigmas [m/s] (sideslip and heave are not zero
+            on a real vehicle). Defaults 0.05, 0.1, 0.05.
+        nav_depth_sigma_m: sigma of aiding/depth as the NED z [m]. Default 0.1.
+        nav_aiding_rate_hz: how often [Hz] the body-velocity and depth factors
+            are placed. Default 1.
+        rest_speed_m_s: with a speed source, zero-velocity updates only where the
+            speed is below this [m/s]. Default 0.05.
+        nav_weak_position_m: when the navigation model's covariance is
+            numerically indeterminate (an unaided horizontal position over a long
+            run: the position chain's condition number grows with its length
+            squared), the sigma [m] of the per-keyframe position priors the
+            fallback adds. Default 10 (900 s of simulated mission needed it; on
+            300 s, where both work, the attitude sigma moved by under 0.02 %).
         nav_gravity_sigma_rad: sigma of the navigation model's weak gravity
             factors [rad]. Default 0.01 (without them BROAD inclination was
             0.559 deg, with them 0.517).
@@ -142,6 +178,10 @@ class SmootherParams:
     lever_arm_prior_m: float = 0.5
     hard_iron_rounds: int = 0
     hard_iron_prior_ut: float = 1.0
+    mag_states: str = "auto"
+    mag_state_rate_hz: float = 1.0
+    mag_vertical_sigma_ut: float = 1.0
+    hard_iron_prior_uncalibrated_ut: float = 20.0
     window_rounds: int = 0
     use_speed: bool = True
     rest_window_s: float = 0.5
@@ -163,11 +203,21 @@ class SmootherParams:
     nav_zupt_sigma_m_s: float = 0.01
     nav_bounded_position_m: float = 0.5
     nav_bounded_rate_hz: float = 1.0
+    nav_speed_sigma_m_s: float = 0.05
+    nav_lateral_sigma_m_s: float = 0.1
+    nav_vertical_sigma_m_s: float = 0.05
+    nav_depth_sigma_m: float = 0.1
+    nav_aiding_rate_hz: float = 1.0
+    rest_speed_m_s: float = 0.05
+    nav_weak_position_m: float = 10.0
     nav_gravity_sigma_rad: float = 0.01
     nav_relative_error_tol: float = 1e-5
     max_iterations: int = 100
     relative_error_tol: float = 1e-3
 
+
+#: Fields that take one of a few words.
+CHOICES = {"mag_states": ("auto", "on", "off")}
 
 #: Fields for which 0 is meaningful (a count of rounds, a gain or term switched off).
 ZERO_ALLOWED = frozenset({
@@ -183,12 +233,15 @@ def load_params(path: str | os.PathLike[str] | None) -> SmootherParams:
     src = Path(path)
     spec = read_toml(src, "params")
     known = {f.name for f in dataclasses.fields(SmootherParams)}
-    values: dict[str, float | int | bool] = {}
+    values: dict[str, float | int | bool | str] = {}
     for key, val in spec.items():
         if key not in known:
             raise InputError(f"{src}: unknown smoother parameter {key!r} (known: {', '.join(sorted(known))})")
         default = getattr(SmootherParams(), key)
-        if isinstance(default, bool):
+        if key in CHOICES:
+            if val not in CHOICES[key]:
+                raise InputError(f"{src}: {key} = {val!r}, expected one of {', '.join(CHOICES[key])}")
+        elif isinstance(default, bool):
             if not isinstance(val, bool):
                 raise InputError(f"{src}: {key} = {val!r}, expected true or false")
         elif isinstance(val, bool) or not isinstance(val, int | float) or not math.isfinite(val):

@@ -57,7 +57,7 @@ def test_static_recovers_gyro_bias_within_3_sigma():
 def test_magnetometer_errors_stay_out_of_tilt():
     """Uncalibrated hard iron ruins heading but not roll and pitch (heading-only factor)."""
     run = simulate("fms", seed=5).run
-    err = errors_deg(smooth_attitude(run).q_nb_wxyz, run)
+    err = errors_deg(smooth_attitude(run, SmootherParams(mag_states="off")).q_nb_wxyz, run)
     rms = np.sqrt(np.mean(err**2, axis=0))
     assert rms[2] > 3.0  # the hard iron is really there
     assert rms[0] < 0.15 and rms[1] < 0.15, rms
@@ -326,3 +326,71 @@ def test_gyro_noise_from_the_starting_rest():
     res = smooth_attitude(noisy, SmootherParams(rest_gyro_std_rad_s=0.2))  # a rest test that fits this sensor
     assert abs(res.gyro_noise_measured_rad_s_rthz / 5e-3 - 1.0) < 0.1
     assert res.gyro_noise_rad_s_rthz == res.gyro_noise_measured_rad_s_rthz
+
+
+@pytest.mark.parametrize(("profile", "axes"), [("fms", 2), ("static", 3)])
+def test_hard_iron_and_dip_estimated_in_the_graph(profile: str, axes: int):
+    """Uncalibrated hard iron: the graph's own states recover it and the heading.
+
+    Only the soft iron is applied, so the residual the graph sees is S @ h.
+    fms turns in yaw only (the z hard iron is not observable: only x, y are
+    checked); the static profile also tilts, which makes z and the dip observable.
+    """
+    run = simulate(profile, seed=21).run
+    sim = run.meta["simulation"]
+    soft = np.asarray(sim["soft_iron"])
+    res = smooth_attitude(run, calibration={"mag": {"soft_iron": sim["soft_iron"]}})
+    expected = soft @ np.asarray(sim["hard_iron_uT"])
+    tol = np.maximum(3 * res.hard_iron_sigma_ut, 0.5)[:axes]
+    assert (np.abs(res.hard_iron_ut - expected)[:axes] <= tol).all(), (res.hard_iron_ut, expected, tol)
+    assert (res.hard_iron_sigma_ut[:2] < 2.0).all(), res.hard_iron_sigma_ut  # z: about 3 uT with tilt
+    err = errors_deg(res.q_nb_wxyz, run)
+    rms = np.sqrt(np.mean(err**2, axis=0))
+    assert rms[2] <= 0.5 and rms[0] <= 0.1 and rms[1] <= 0.1, rms
+    coverage = np.mean(np.abs(err) <= 3 * np.degrees(res.sigma_rpy_rad), axis=0)
+    assert (coverage >= 0.95).all(), coverage
+    if axes == 3:
+        f = res.field_n_ut
+        dip = np.degrees(np.arctan2(f[2], np.hypot(f[0], f[1])))
+        assert abs(dip - run.meta["magnetic"]["dip_deg"]) < 1.0, dip
+        assert abs(np.linalg.norm(f) - run.meta["magnetic"]["field_uT"]) < 1.0, f
+
+
+def test_mag_states_rule():
+    """auto: states for an uncalibrated field only (BROAD measured worse with them)."""
+    run = simulate("fms", seed=3, duration_s=30).run
+    cal = true_calibration(run)
+    assert np.isfinite(smooth_attitude(run).hard_iron_ut).all()
+    assert np.isnan(smooth_attitude(run, calibration=cal).hard_iron_ut).all()
+    assert np.isfinite(smooth_attitude(run, SmootherParams(mag_states="on"), calibration=cal).hard_iron_ut).all()
+    run.meta["magnetometer_calibrated"] = True
+    assert np.isnan(smooth_attitude(run).hard_iron_ut).all()
+
+
+def test_nav_model_with_vehicle_aiding():
+    """Body-frame velocity and depth in the navigation model: a vehicle's turns
+    and speed changes are explained by motion, and the targets hold."""
+    from ahrsref.smoother import smooth_nav
+
+    run = simulate("mission", seed=21, duration_s=300).run
+    assert {"speed", "depth"} <= set(run.aiding)
+    res = smooth_nav(run, calibration=true_calibration(run))
+    err = errors_deg(res.q_nb_wxyz, run)
+    rms = np.sqrt(np.mean(err**2, axis=0))
+    assert rms[0] <= 0.1 and rms[1] <= 0.1 and rms[2] <= 0.5, rms
+    coverage = np.mean(np.abs(err) <= 3 * np.degrees(res.sigma_rpy_rad), axis=0)
+    assert (coverage >= 0.95).all(), coverage
+
+
+def test_mag_states_param_and_meta_checked(tmp_path: Path):
+    from ahrsref.datasets.validate import validate_meta
+    from ahrsref.errors import InputError
+    from ahrsref.smoother import load_params
+
+    (tmp_path / "p.toml").write_text('mag_states = "maybe"\n')
+    with pytest.raises(InputError, match="mag_states = 'maybe', expected one of auto, on, off"):
+        load_params(tmp_path / "p.toml")
+    (tmp_path / "p.toml").write_text('mag_states = "off"\n')
+    assert load_params(tmp_path / "p.toml").mag_states == "off"
+    with pytest.raises(InputError, match="magnetometer_calibrated 'yes', expected true or false"):
+        validate_meta({"schema": 1, "magnetometer_calibrated": "yes"}, "meta.json")
