@@ -147,6 +147,106 @@ def cmd_smooth(args: argparse.Namespace) -> int:
     return 0
 
 
+def _write_calibration(result: Any, raw_ut: Any, out: Path, plots: Path, level: Any = None) -> list[Path]:
+    """Plots into ``plots`` (replaced whole) and the JSON at ``out`` (atomic), plots first."""
+    import json
+    import os
+    import shutil
+    import tempfile
+
+    from ahrsref.eval.plots import calibration_plots
+
+    plots.parent.mkdir(parents=True, exist_ok=True)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp_dir = Path(tempfile.mkdtemp(prefix=f".{plots.name}.", dir=plots.parent))
+    try:
+        files = calibration_plots(raw_ut, result.mag, tmp_dir, level)
+        fd, tmp_json = tempfile.mkstemp(prefix=f".{out.name}.", dir=out.parent)
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            json.dump(result.to_json(), fh, indent=2)
+            fh.write("\n")
+        if plots.exists():
+            shutil.rmtree(plots)
+        tmp_dir.rename(plots)
+        os.replace(tmp_json, out)
+    except BaseException:
+        shutil.rmtree(tmp_dir, ignore_errors=True)
+        raise
+    return [plots / f.name for f in files]
+
+
+def _level_mask(run: Any) -> Any:
+    """Magnetometer samples taken within 5 deg of level (by the accelerometer; z up or down)."""
+    import numpy as np
+
+    assert run.mag is not None
+    f = run.f_b_m_s2
+    t_mag = run.mag["t"].to_numpy()
+    f_m = np.column_stack([np.interp(t_mag, run.t_s, f[:, i]) for i in range(3)])
+    cos_tilt = np.abs(f_m[:, 2]) / np.maximum(np.linalg.norm(f_m, axis=1), 1e-9)  # z down or up
+    return cos_tilt > np.cos(np.radians(5.0))
+
+
+def _calibration_summary(result: Any, out: Path, plots: list[Path]) -> str:
+    import numpy as np
+
+    m = result.mag
+    h, s = m.hard_iron_ut, m.hard_iron_sigma_ut
+    lines = [f"calibrate: magnetometer {m.fit} fit, coverage {m.coverage} (spread {m.spread:.3f}, "
+             f"{m.cells_pct:.0f} % of direction cells), {m.samples} samples",
+             f"calibrate: hard iron ({h[0]:.2f}, {h[1]:.2f}, {h[2]:.2f}) +- "
+             f"({s[0]:.3f}, {s[1]:.3f}, {s[2]:.3f}) uT; field {m.field_norm_ut:.2f} uT; "
+             f"norm residual {m.raw_residual_pct:.2f} % -> {m.residual_pct:.2f} %"]
+    if np.isfinite(result.dip_deg):
+        lines.append(f"calibrate: dip measured at rest {result.dip_deg:.2f} deg")
+    if result.wmm is not None and "field_uT" in result.wmm:
+        w = result.wmm
+        dip = f", dip {w['dip_diff_deg']:+.2f} deg" if w.get("dip_diff_deg") is not None else ""
+        lines.append(f"calibrate: {w['model']}: field {w['field_uT']:.2f} uT, dip {w['dip_deg']:.2f} deg; "
+                     f"fitted minus model: field {w['field_diff_uT']:+.2f} uT{dip}")
+    elif result.wmm is not None:
+        lines.append(f"calibrate: {result.wmm['model']}: {result.wmm['note']}")
+    r, rs = result.smoother_residual_ut, result.smoother_residual_sigma_ut
+    if np.isfinite(r).all():
+        lines.append(f"calibrate: smoother's residual hard iron after the fit ({r[0]:.2f}, {r[1]:.2f}, {r[2]:.2f}) "
+                     f"+- ({rs[0]:.2f}, {rs[1]:.2f}, {rs[2]:.2f}) uT")
+    if result.gyro is not None:
+        b = np.degrees(result.gyro.bias_rad_s) * 3600
+        bs = np.degrees(result.gyro.sigma_rad_s) * 3600
+        lines.append(f"calibrate: gyro bias ({b[0]:.1f}, {b[1]:.1f}, {b[2]:.1f}) +- ({bs[0]:.1f}, {bs[1]:.1f}, "
+                     f"{bs[2]:.1f}) deg/h from {result.gyro.spans} rest spans")
+    a = result.accel
+    if a.estimable:
+        bm = a.bias_m_s2 / 9.80665 * 1e3
+        lines.append(f"calibrate: accelerometer bias ({bm[0]:.2f}, {bm[1]:.2f}, {bm[2]:.2f}) mg, scale error "
+                     f"({100 * a.scale_error[0]:.3f}, {100 * a.scale_error[1]:.3f}, {100 * a.scale_error[2]:.3f}) % "
+                     f"from {a.positions} positions")
+    for note in result.notes:
+        lines.append(f"calibrate: note: {note}")
+    lines.append(f"calibrate: wrote {out} and {len(plots)} plots in {plots[0].parent if plots else '-'}")
+    return "\n".join(lines)
+
+
+def _calibrate_run(run_dir: Path, out: Path | None, plots: Path | None, fit: str) -> tuple[Any, Path, list[Path]]:
+    from ahrsref.calibration import calibrate
+    from ahrsref.datasets.run import read_run
+
+    run = read_run(run_dir)
+    result = calibrate(run, fit)
+    out = out or run_dir / "calibration.json"
+    plots = plots or out.parent / f"{out.stem}_plots"
+    assert run.mag is not None  # calibrate refuses a run without one
+    files = _write_calibration(result, run.mag[["mx", "my", "mz"]].to_numpy(), out, plots, _level_mask(run))
+    return result, out, files
+
+
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    result, out, files = _calibrate_run(Path(args.run), Path(args.out) if args.out else None,
+                                        Path(args.plots) if args.plots else None, args.fit)
+    print(_calibration_summary(result, out, files), file=sys.stderr)
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from ahrsref.datasets.run import read_run, write_run
     from ahrsref.datasets.simulate import simulate
@@ -154,16 +254,46 @@ def cmd_demo(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise InputError(f"{out}: exists and is not a folder (expected a folder for the demo output)")
+    import shutil
+
     sim = simulate("fms", seed=args.seed, condition="I")
     run_dir = write_run(sim.run, out / "run")
     run = read_run(run_dir)  # read back: the folder is valid by the contract
     print(_summary(run, run_dir))
     print("demo: simulated the paper's FMS run (condition I: heading +30 deg at 16 knots, 180 s).")
-    result, smoothed, cal = _smooth_run(run_dir, None, None)
-    print(_smooth_summary(result, smoothed, cal))
-    print("demo: the magnetometer is not calibrated yet (calibrate is not in this version), so the "
-          "smoothed heading carries the simulated hard iron; score and report are not in this version.")
+    # the same sensor tumbled by hand first (its field sweeps the sphere), as a
+    # magnetometer is calibrated before a mission; the FMS run alone turns only 30 deg
+    cal_run = write_run(simulate("tumble", seed=args.seed + 1).run, out / "calibration_run")
+    report = out / "report"
+    cal, cal_json, plots = _calibrate_run(cal_run, cal_run / "calibration.json", report / "calibration", "auto")
+    print(_calibration_summary(cal, cal_json, plots))
+    shutil.copyfile(cal_json, run_dir / "calibration.json")
+    result, smoothed, cal_used = _smooth_run(run_dir, None, None)
+    print(_smooth_summary(result, smoothed, cal_used))
+    _demo_report(report, cal, result, plots)
+    print(f"demo: wrote {report / 'report.md'}; score (EKF against the reference) is not in this version.")
     return 0
+
+
+def _demo_report(report: Path, cal: Any, result: Any, plots: list[Path]) -> None:
+    import numpy as np
+
+    m = cal.mag
+    sig = np.degrees(np.nanmedian(result.sigma_rpy_rad, axis=0))
+    lines = ["# ahrsref demo report", "",
+             "## Magnetometer calibration (the hand-tumbled calibration run)", "",
+             f"- fit: {m.fit}, coverage {m.coverage} (spread {m.spread:.3f})",
+             f"- hard iron [uT]: {np.round(m.hard_iron_ut, 2).tolist()} "
+             f"+- {np.round(m.hard_iron_sigma_ut, 3).tolist()}",
+             f"- soft iron: {np.round(m.soft_iron, 4).tolist()}",
+             f"- field {m.field_norm_ut:.2f} uT; norm residual {m.raw_residual_pct:.2f} % raw, "
+             f"{m.residual_pct:.2f} % calibrated", ""]
+    lines += [f"![{p.stem}](calibration/{p.name})" for p in plots]
+    lines += ["", "## Smoothed reference (the FMS run, calibration applied)", "",
+              f"- model {result.model}, {result.keyframe_t_s.size} keyframes, {result.iterations} iterations",
+              f"- median sigma roll / pitch / yaw: {sig[0]:.3f} / {sig[1]:.3f} / {sig[2]:.3f} deg", ""]
+    report.mkdir(parents=True, exist_ok=True)
+    (report / "report.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 
 # ---------------------------------------------------------------------------
@@ -234,12 +364,21 @@ def build_parser() -> argparse.ArgumentParser:
                         "forward speed (default auto)")
     p.set_defaults(func=cmd_smooth)
 
+    p = sub.add_parser("calibrate", parents=[common],
+                       help="calibrate the magnetometer (hard/soft iron), gyro bias and accelerometer of a run")
+    p.add_argument("run", help="run folder")
+    p.add_argument("--out", default=None, help="calibration JSON to write (default RUN/calibration.json)")
+    p.add_argument("--fit", choices=("auto", "sphere", "diag", "full"), default="auto",
+                   help="magnetometer fit: sphere (hard iron only), diag, full, or auto (default)")
+    p.add_argument("--plots", default=None, help="folder for the plots (default: OUT's folder/<stem>_plots)")
+    p.set_defaults(func=cmd_calibrate)
+
     p = sub.add_parser("info", parents=[common], help="check a run folder and summarise it")
     p.add_argument("run", help="run folder")
     p.set_defaults(func=cmd_info)
 
     p = sub.add_parser("demo", parents=[common], help="run the whole chain on a built-in simulated FMS run")
-    p.add_argument("--out", required=True, help="folder for DIR/run (and later DIR/report)")
+    p.add_argument("--out", required=True, help="folder for DIR/run, DIR/calibration_run and DIR/report")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.set_defaults(func=cmd_demo)
     return parser

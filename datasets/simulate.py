@@ -13,6 +13,14 @@ Profiles (``PROFILES``):
                roll coupled to the turn rate.
 ``mission``    long mixed manoeuvres (turns, speed changes, dives and climbs)
                drawn from the seed; 3600 s; for scale tests.
+``tumble``     calibration motion: 10 s at rest, a level 360 deg turn in 20 s
+               (as on a rate table), then a smooth 3 s move after another to
+               random attitudes (pitch +-70 deg, roll and yaw anywhere), so the
+               field and gravity sweep the sphere of directions, and 10 s at
+               rest; 120 s.
+``sixpos``     six-position static sequence for the accelerometer: level,
+               upside down, rolled +-90 deg, pitched +-80 deg (ZYX Euler
+               cannot hold +-90 of pitch), 20 s holds, 5 s moves; 145 s.
 
 Motion model: the vehicle moves along its body x axis at speed ``u`` (no
 sideslip), so ``v_b = (u, 0, 0)`` and the specific force is
@@ -33,7 +41,7 @@ a figure: gyro drift 100 deg/h, accelerometer bias 1 mg, 100 Hz):
 
     gyro_k  = (I + E) (omega_b(t_k + dt/2) + R_nb^T omega_ie_n) + b_g(t_k) + w_g,  w_g ~ N(0, N_g^2 fs)
     b_g     = b_g0 + random walk of density K_g,   b_g0 ~ N(0, sigma_bg^2) per axis
-    accel_k = f_b(t_k) + b_a + w_a,               b_a ~ N(0, sigma_ba^2) per axis
+    accel_k = (1 + s_a) f_b(t_k) + b_a + w_a,     b_a ~ N(0, sigma_ba^2) per axis
     mag_k   = A @ (R_nb^T m_n) + h + w_m           (raw; calibrated = A^-1 @ (raw - h))
 
 Also written: ``aiding/speed`` (10 Hz, speed + noise), ``aiding/depth`` (10 Hz,
@@ -71,8 +79,9 @@ from ahrsref.geometry import (
 )
 from ahrsref.progress import progress
 
-PROFILES = ("static", "kinematic", "fms", "mission")
-DEFAULT_DURATION_S = {"static": 300.0, "kinematic": 300.0, "fms": 180.0, "mission": 3600.0}
+PROFILES = ("static", "kinematic", "fms", "mission", "tumble", "sixpos")
+DEFAULT_DURATION_S = {"static": 300.0, "kinematic": 300.0, "fms": 180.0, "mission": 3600.0,
+                      "tumble": 120.0, "sixpos": 145.0}
 #: 16 knots in m/s (the paper's FMS speed).
 FMS_SPEED_M_S = 16 * 1852.0 / 3600.0
 
@@ -100,6 +109,8 @@ class SensorModel:
             [m/s^2/sqrt(Hz)]. Default 1e-3 (about 100 ug/sqrt(Hz)).
         accel_bias_m_s2: per-axis sigma of the constant accelerometer bias
             [m/s^2]. Default 1 mg (Table 1).
+        accel_scale_error: per-axis accelerometer scale-factor error s
+            (fraction: the axis reads (1 + s) f). Default 0.
         mag_noise_ut_rthz: magnetometer white-noise density [uT/sqrt(Hz)];
             default 0.02 (0.2 uT per sample at 100 Hz).
         hard_iron_ut: hard-iron offset h [uT]. Default (12, -7, 4).
@@ -125,6 +136,7 @@ class SensorModel:
         (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
     accel_noise_m_s2_rthz: float = 1e-3
     accel_bias_m_s2: float = 1e-3 * G0_M_S2
+    accel_scale_error: tuple[float, float, float] = (0.0, 0.0, 0.0)
     mag_noise_ut_rthz: float = 0.02
     hard_iron_ut: tuple[float, float, float] = (12.0, -7.0, 4.0)
     soft_iron_distortion: tuple[tuple[float, float, float], ...] = (
@@ -385,6 +397,39 @@ def _mission(duration: float, rng: np.random.Generator) -> Profile:
                    start_depth_m=20.0, description="mixed turns, speed changes, dives and climbs")
 
 
+def _tumble(duration: float, rng: np.random.Generator) -> Profile:
+    yaw, pitch, roll = Signal(rng.uniform(-math.pi, math.pi)), Signal(), Signal()
+    rest, move, turn = 10.0, 3.0, 20.0
+    yaw.smooth(rest, turn, 2 * math.pi)  # first a level turn, as on a rate table
+    t, prev_p, prev_r = rest + turn, 0.0, 0.0
+    while t + move <= duration - rest:
+        nxt_p, nxt_r = rng.uniform(-70.0, 70.0), rng.uniform(-180.0, 180.0)
+        yaw.smooth(t, move, rng.uniform(-180.0, 180.0) * _DEG)
+        pitch.smooth(t, move, (nxt_p - prev_p) * _DEG)
+        roll.smooth(t, move, (nxt_r - prev_r) * _DEG)
+        prev_p, prev_r = nxt_p, nxt_r
+        t += move
+    return Profile("tumble", duration, yaw, pitch, roll, Signal(0.0),
+                   description="hand-held tumble over the sphere (calibration motion), 10 s rest at each end")
+
+
+def _sixpos(duration: float, rng: np.random.Generator) -> Profile:
+    yaw, pitch, roll = Signal(rng.uniform(-math.pi, math.pi)), Signal(), Signal()
+    positions = [(0, 0), (180, 0), (90, 0), (-90, 0), (0, 80), (0, -80)]  # (roll, pitch) [deg]
+    hold, move = 20.0, 5.0
+    t, prev = hold, positions[0]
+    for nxt in positions[1:]:
+        if t >= duration:
+            break
+        for sig, a, b in ((roll, prev[0], nxt[0]), (pitch, prev[1], nxt[1])):
+            if b != a:
+                sig.smooth(t, move, (b - a) * _DEG)
+        prev = nxt
+        t += move + hold
+    return Profile("sixpos", duration, yaw, pitch, roll, Signal(0.0),
+                   description="six-position static sequence, 20 s holds, 5 s moves")
+
+
 def make_profile(name: str, duration_s: float | None, rng: np.random.Generator,
                  condition: str = "I") -> Profile:
     """The named profile (see the module docs) for ``duration_s`` seconds."""
@@ -400,6 +445,8 @@ def make_profile(name: str, duration_s: float | None, rng: np.random.Generator,
         "kinematic": lambda: _kinematic(duration, rng),
         "fms": lambda: _fms(duration, rng, condition),
         "mission": lambda: _mission(duration, rng),
+        "tumble": lambda: _tumble(duration, rng),
+        "sixpos": lambda: _sixpos(duration, rng),
     }
     return makers[name]()
 
@@ -466,6 +513,7 @@ def simulate(profile: str, seed: int = 0, duration_s: float | None = None,
     a_soft = np.asarray(sensor.soft_iron_distortion, dtype=np.float64)
     gyro_scale = np.eye(3) + np.asarray(sensor.gyro_scale_misalignment, dtype=np.float64)
     h_hard = np.asarray(sensor.hard_iron_ut, dtype=np.float64)
+    accel_scale = 1.0 + np.asarray(sensor.accel_scale_error, dtype=np.float64)
     m_n = sensor.field_n_ut()
     w_ie_n = sensor.earth_rate_n_rad_s()
     g_n = np.array([0.0, 0.0, G0_M_S2])
@@ -498,7 +546,7 @@ def simulate(profile: str, seed: int = 0, duration_s: float | None = None,
         bias = bias_state + np.cumsum(steps, axis=0)
         bias_state = bias[-1]
         gyro = (omega_m + wie_b) @ gyro_scale.T + bias + rng.normal(0.0, sig_g, (t.size, 3))
-        acc = f_b + b_a + rng.normal(0.0, sig_a, (t.size, 3))
+        acc = f_b * accel_scale + b_a + rng.normal(0.0, sig_a, (t.size, 3))
         m_b = np.einsum("nji,j->ni", r_nb, m_n)
         mag = m_b @ a_soft.T + h_hard + rng.normal(0.0, sig_m, (t.size, 3))
         for k, a in (("q", q_nb), ("gyro", gyro), ("acc", acc), ("mag", mag), ("omega", omega_m),

@@ -1,4 +1,5 @@
-"""Alignment, metrics, spec checks, reports, plots and rerun recordings (issue 5: not yet built).
+"""Alignment, metrics, spec checks, reports, plots and rerun recordings.
 
-Only this package's rendering modules may import matplotlib or rerun, lazily.
+Built so far: the calibration plots (`ahrsref.eval.plots`). Only this
+package's rendering modules may import matplotlib or rerun, lazily.
 """

@@ -695,7 +695,9 @@ def _smooth_part(run: Run, params: SmootherParams, calibration: dict[str, Any] |
     fs = run.sample_rate_hz
     omega_raw = interval_gyro(run)
     mag, mag_covered = calibrated_mag(run, calibration)
-    calibrated = "hard_iron_uT" in ((calibration or {}).get("mag") or {})
+    cal_mag = (calibration or {}).get("mag") or {}
+    # a fit from poor coverage (calibrate's plane fallback) leaves the hard iron open
+    calibrated = "hard_iron_uT" in cal_mag and cal_mag.get("coverage") != "poor"
     mag_states = params.mag_states == "on" or (
         params.mag_states == "auto" and not calibrated and run.meta.get("magnetometer_calibrated") is not True)
     hi_prior = params.hard_iron_prior_ut if calibrated else params.hard_iron_prior_uncalibrated_ut

@@ -25,9 +25,12 @@ def _refuse_near_misses(obj: dict[str, Any], keys: tuple[str, ...], prefix: str,
 
 
 def load_calibration(path: str | os.PathLike[str]) -> dict[str, Any]:
-    """``{"mag": {"hard_iron_uT": [3], "soft_iron": [[3x3]]}, "gyro_bias_rad_s": [3]}``, checked.
+    """``{"mag": {"hard_iron_uT": [3], "soft_iron": [[3x3]], "coverage": "good" | "poor"},
+    "gyro_bias_rad_s": [3]}``, checked.
 
-    Every part is optional; calibrated = soft_iron @ (raw - hard_iron).
+    Every part is optional; calibrated = soft_iron @ (raw - hard_iron). A
+    ``poor`` coverage tells the smoother the fit is not to be trusted (it then
+    keeps estimating the hard iron itself).
     """
     src = Path(path)
     cal = read_json_object(src, "calibration")
@@ -52,6 +55,10 @@ def load_calibration(path: str | os.PathLike[str]) -> dict[str, Any]:
         out["mag"] = {}
         if "hard_iron_uT" in mag:
             out["mag"]["hard_iron_uT"] = arr(mag["hard_iron_uT"], (3,), "mag.hard_iron_uT")
+        if "coverage" in mag:
+            if mag["coverage"] not in ("good", "poor"):
+                raise InputError(f"{src}: mag.coverage {mag['coverage']!r}, expected \"good\" or \"poor\"")
+            out["mag"]["coverage"] = mag["coverage"]
         if "soft_iron" in mag:
             soft = np.asarray(arr(mag["soft_iron"], (3, 3), "mag.soft_iron"))
             if not np.allclose(soft, soft.T, atol=1e-9) or np.linalg.eigvalsh(soft).min() <= 0:

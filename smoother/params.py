@@ -72,8 +72,8 @@ class SmootherParams:
             ahrsref's own factors (smoother/factors.py); ``off``: the field is
             taken as calibrated and only its horizontal direction is used;
             ``auto`` (default): ``on`` unless the magnetometer is calibrated (a
-            calibration with ``mag.hard_iron_uT``, or meta.json
-            ``magnetometer_calibrated: true``). Measured: on uncalibrated
+            calibration with ``mag.hard_iron_uT`` whose ``coverage`` is not
+            ``poor``, or meta.json ``magnetometer_calibrated: true``). Measured: on uncalibrated
             simulated runs (hard iron [12, -7, 4] uT) ``on`` takes the heading
             RMS from 13-27 deg to 0.04-0.22 deg; on BROAD, whose field is
             calibrated, a free residual hard iron made the mean total worse

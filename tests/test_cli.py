@@ -29,6 +29,15 @@ def test_demo_from_another_directory(tmp_path: Path):
     assert run.meta["source"]["profile"] == "fms" and run.meta["source"]["condition"] == "I"
     assert abs(run.duration_s - 180.0) < 1e-9
     assert list(elsewhere.iterdir()) == []
+    # it calibrated (a tumbled calibration run of the same sensor), applied that, and reported
+    demo = tmp_path / "demo"
+    cal = (demo / "run" / "calibration.json").read_text()
+    assert '"coverage": "good"' in cal
+    report = (demo / "report" / "report.md").read_text()
+    for name in ("mag_horizontal", "mag_sphere", "mag_norm_hist"):
+        assert (demo / "report" / "calibration" / f"{name}.png").stat().st_size > 10_000
+        assert f"calibration/{name}.png" in report
+    assert "calibration: " + str(demo / "run" / "calibration.json") in r.stdout
 
 
 def test_export_tum_round_trip(tmp_path: Path):

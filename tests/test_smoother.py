@@ -363,6 +363,8 @@ def test_mag_states_rule():
     assert np.isfinite(smooth_attitude(run).hard_iron_ut).all()
     assert np.isnan(smooth_attitude(run, calibration=cal).hard_iron_ut).all()
     assert np.isfinite(smooth_attitude(run, SmootherParams(mag_states="on"), calibration=cal).hard_iron_ut).all()
+    poor = {"mag": dict(cal["mag"], coverage="poor")}  # calibrate's plane fallback: the hard iron stays open
+    assert np.isfinite(smooth_attitude(run, calibration=poor).hard_iron_ut).all()
     run.meta["magnetometer_calibrated"] = True
     assert np.isnan(smooth_attitude(run).hard_iron_ut).all()
 
@@ -392,5 +394,10 @@ def test_mag_states_param_and_meta_checked(tmp_path: Path):
         load_params(tmp_path / "p.toml")
     (tmp_path / "p.toml").write_text('mag_states = "off"\n')
     assert load_params(tmp_path / "p.toml").mag_states == "off"
+    from ahrsref.smoother.calibration_input import load_calibration
+
+    (tmp_path / "c.json").write_text('{"mag": {"hard_iron_uT": [0, 0, 0], "coverage": "fair"}}')
+    with pytest.raises(InputError, match=r"mag\.coverage 'fair', expected"):
+        load_calibration(tmp_path / "c.json")
     with pytest.raises(InputError, match="magnetometer_calibrated 'yes', expected true or false"):
         validate_meta({"schema": 1, "magnetometer_calibrated": "yes"}, "meta.json")

@@ -1,0 +1,162 @@
+"""``ahrsref calibrate``: the whole calibration of one run, as a typed result.
+
+Parts: the magnetometer fit (`ahrsref.calibration.mag`), the gyro bias from
+rest and the accelerometer bias/scale from static positions
+(`ahrsref.calibration.inertial`), a comparison with the World Magnetic Model
+where meta.json gives ``location`` and ``date``, and the smoother's own
+estimate of the residual hard iron left after the fit.
+
+World Magnetic Model: `pygeomag` (a pure-Python port of NOAA's WMM that ships
+the WMM2025 coefficients, valid 2025-2030; no compiled parts, so it installs
+anywhere ahrsref does). The fitted field norm is compared with the model's
+total intensity, and the measured dip (90 deg minus the mean angle between
+the accelerometer's down and the calibrated field over the rest samples) with
+its inclination.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass, field
+from datetime import date
+from typing import Any
+
+import numpy as np
+
+from ahrsref.calibration.inertial import AccelCalibration, GyroBias, accel_calibration, gyro_bias, rest_spans
+from ahrsref.calibration.mag import MagCalibration, calibrate_mag
+from ahrsref.datasets.run import Run
+from ahrsref.errors import AhrsrefWarning, InputError
+
+#: Seconds of the run the smoother's residual-hard-iron check uses (its cost stays small).
+RESIDUAL_CHECK_S = 300.0
+
+
+@dataclass
+class CalibrationResult:
+    """Everything `calibrate` estimated (see the module docs)."""
+
+    mag: MagCalibration
+    gyro: GyroBias | None
+    accel: AccelCalibration
+    dip_deg: float
+    wmm: dict[str, Any] | None
+    smoother_residual_ut: np.ndarray
+    smoother_residual_sigma_ut: np.ndarray
+    notes: list[str] = field(default_factory=list)
+
+    def to_json(self) -> dict[str, Any]:
+        """The calibration JSON of DESIGN.md (with more keys beside the contract's)."""
+        mag = self.mag.to_json()
+        mag["dip_deg"] = self.dip_deg
+        if self.wmm is not None:
+            mag["wmm"] = self.wmm
+        if np.isfinite(self.smoother_residual_ut).all():
+            mag["smoother_residual_hard_iron_uT"] = self.smoother_residual_ut.tolist()
+            mag["smoother_residual_hard_iron_sigma_uT"] = self.smoother_residual_sigma_ut.tolist()
+        out: dict[str, Any] = {"mag": mag}
+        if self.gyro is not None:
+            out["gyro_bias_rad_s"] = self.gyro.bias_rad_s.tolist()
+            out["gyro"] = self.gyro.to_json()
+        else:
+            out["gyro"] = {"estimable": False, "reason": "no rest span in the run"}
+        out["accel"] = self.accel.to_json()
+        out["notes"] = list(self.notes)
+        return out
+
+
+def _decimal_year(text: Any, source: str) -> float:
+    try:
+        d = date.fromisoformat(str(text)[:10])
+    except ValueError:
+        raise InputError(f"{source}: date {text!r}, expected an ISO date (YYYY-MM-DD)") from None
+    start = date(d.year, 1, 1)
+    return d.year + (d - start).days / (date(d.year + 1, 1, 1) - start).days
+
+
+def wmm_compare(meta: dict[str, Any], field_norm_ut: float, dip_deg: float, source: str) -> dict[str, Any] | None:
+    """The WMM field at meta's location and date beside the fitted one (None without both)."""
+    loc, when = meta.get("location"), meta.get("date")
+    if not isinstance(loc, dict) or when is None:
+        return None
+    try:
+        lat, lon = float(loc["lat_deg"]), float(loc["lon_deg"])
+        alt_km = float(loc.get("alt_m", 0.0)) / 1000.0
+    except (KeyError, TypeError, ValueError):
+        raise InputError(f"{source}: location needs numbers lat_deg, lon_deg (and alt_m)") from None
+    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 360.0):
+        raise InputError(f"{source}: location lat_deg {lat}, lon_deg {lon} out of range (degrees)")
+    year = _decimal_year(when, source)
+    from pygeomag import GeoMag
+
+    model = GeoMag()
+    lo, hi = model.life_span
+    if not lo <= year <= hi:
+        return {"model": model.model, "note": f"date {when} outside the model's {lo:g}-{hi:g} span: not compared"}
+    r = model.calculate(glat=lat, glon=lon, alt=alt_km, time=year)
+    field_ut = float(r.f) / 1000.0  # nT -> uT
+    return {"model": model.model, "field_uT": field_ut, "dip_deg": float(r.i), "declination_deg": float(r.d),
+            "field_diff_uT": field_norm_ut - field_ut,
+            "dip_diff_deg": dip_deg - float(r.i) if math.isfinite(dip_deg) else None}
+
+
+def measured_dip(f_b: np.ndarray, mag_cal: np.ndarray, rest: np.ndarray) -> float:
+    """90 deg minus the mean angle between the accelerometer's down and the field [deg]."""
+    if rest.sum() < 10:
+        return float("nan")
+    down = -f_b[rest] / np.linalg.norm(f_b[rest], axis=1, keepdims=True)
+    m = mag_cal[rest] / np.linalg.norm(mag_cal[rest], axis=1, keepdims=True)
+    ang = np.degrees(np.arccos(np.clip(np.sum(down * m, axis=1), -1.0, 1.0)))
+    return float(90.0 - ang.mean())
+
+
+def _smoother_residual(run: Run, cal: MagCalibration) -> tuple[np.ndarray, np.ndarray]:
+    """The smoother's residual hard iron over the first `RESIDUAL_CHECK_S` with ``cal`` applied."""
+    from ahrsref.smoother.attitude import _slice_run, smooth_attitude
+    from ahrsref.smoother.params import SmootherParams
+
+    t = run.t_s
+    i1 = int(np.searchsorted(t, t[0] + RESIDUAL_CHECK_S))
+    part = _slice_run(run, 0, max(i1, min(t.size, 20)))
+    calibration = {"mag": {"hard_iron_uT": cal.hard_iron_ut.tolist(), "soft_iron": cal.soft_iron.tolist()}}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", AhrsrefWarning)  # its warnings were given when the run was read
+        res = smooth_attitude(part, SmootherParams(mag_states="on"), calibration)
+    return res.hard_iron_ut, res.hard_iron_sigma_ut
+
+
+def calibrate(run: Run, fit: str = "auto", residual_check: bool = True) -> CalibrationResult:
+    """Calibrate ``run`` (magnetometer, gyro bias, accelerometer) with ``fit`` for the field."""
+    if run.mag is None or len(run.mag) == 0:
+        raise InputError(f"{run.name}: no magnetometer table (mag.parquet), expected field samples in uT")
+    raw = run.mag[["mx", "my", "mz"]].to_numpy(dtype=np.float64)
+    mag = calibrate_mag(raw, fit, source=f"{run.name}: mag")
+    t = run.t_s
+    gyro = run.imu[["gx", "gy", "gz"]].to_numpy(dtype=np.float64)
+    f_b = run.f_b_m_s2
+    spans = rest_spans(t, gyro, f_b)
+    g = gyro_bias(gyro, spans)
+    acc = accel_calibration(f_b, spans)
+    rest = np.zeros(t.size, dtype=bool)
+    for a, b in spans:
+        rest[a:b] = True
+    t_mag = run.mag["t"].to_numpy()
+    mag_at_imu = np.column_stack([np.interp(t, t_mag, raw[:, i]) for i in range(3)])
+    dip = measured_dip(f_b, mag.apply(mag_at_imu), rest)
+    wmm = wmm_compare(run.meta, mag.field_norm_ut, dip, f"{run.name}: meta.json")
+    notes = list(mag.notes)
+    if g is None:
+        notes.append("gyro bias: no rest span (1 s windows, gyro std < 0.005 rad/s, accelerometer std < 0.05 m/s^2, "
+                     "for 2 s or more)")
+    if not acc.estimable:
+        notes.append(f"accelerometer: not estimable: {acc.reason}")
+    resid = np.full(3, np.nan)
+    resid_sig = np.full(3, np.nan)
+    if residual_check:
+        try:
+            resid, resid_sig = _smoother_residual(run, mag)
+        except InputError as exc:
+            notes.append(f"smoother residual hard iron: not computed ({exc})")
+    return CalibrationResult(mag=mag, gyro=g, accel=acc, dip_deg=dip, wmm=wmm, smoother_residual_ut=resid,
+                             smoother_residual_sigma_ut=resid_sig, notes=notes)

@@ -1,0 +1,102 @@
+"""Figures, rendered with matplotlib (Agg) into PNG files.
+
+Calibration figures (`calibration_plots`):
+
+* ``mag_horizontal.png``: the seed paper's Figure 4, the horizontal field
+  (x-y) of the samples taken near level, before and after calibration, each
+  with its fitted circle (radius F cos(dip); the raw one is the calibrated
+  circle mapped back through the fit);
+* ``mag_sphere.png``: raw and calibrated samples in 3-D on the fitted sphere;
+* ``mag_norm_hist.png``: histograms of the field norm before and after.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def _pyplot() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def calibration_plots(raw_ut: np.ndarray, cal: Any, out_dir: Path, level: np.ndarray | None = None) -> list[Path]:
+    """Write the three magnetometer figures for raw samples (N, 3) and a
+    `MagCalibration` into ``out_dir``; returns their paths. ``level`` (N,)
+    marks the samples taken near level: the horizontal-field figure shows
+    those (as the paper's rate-table circle) when there are at least 50."""
+    plt = _pyplot()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    raw = np.asarray(raw_ut, dtype=np.float64)
+    step = max(1, raw.shape[0] // 5000)  # enough points to see, few enough to draw
+    r = raw[::step]
+    c = cal.apply(r)
+    f = cal.field_norm_ut
+    paths = []
+
+    theta = np.linspace(0.0, 2 * np.pi, 361)
+    use_level = level is not None and int(np.sum(level)) >= 50
+    r_h = raw[level] if use_level else r
+    c_h = cal.apply(r_h)
+    cz = float(np.median(c_h[:, 2])) if use_level else 0.0
+    rad = float(np.sqrt(max(f * f - cz * cz, 0.0)))
+    circle_c = np.column_stack([rad * np.cos(theta), rad * np.sin(theta), np.full(theta.size, cz)])
+    circle_raw = circle_c @ np.linalg.inv(cal.soft_iron).T + cal.hard_iron_ut
+    fig, ax = plt.subplots(1, 2, figsize=(10, 5))
+    for a, pts, curve, title in ((ax[0], r_h, circle_raw, "before (raw)"),
+                                 (ax[1], c_h, circle_c, "after (calibrated)")):
+        a.plot(pts[:, 0], pts[:, 1], ".", ms=2, alpha=0.4, label="samples")
+        a.plot(curve[:, 0], curve[:, 1], "r-", lw=1.2, label="fitted circle")
+        a.plot([0], [0], "k+")
+        a.set_aspect("equal")
+        a.set_xlabel("x [uT]")
+        a.set_ylabel("y [uT]")
+        a.set_title(title)
+        a.grid(True, alpha=0.3)
+        a.legend(loc="upper right", fontsize=8)
+    which = f"{r_h.shape[0]} samples within 5 deg of level" if use_level else "all samples (few near level)"
+    fig.suptitle(f"horizontal field, {cal.fit} fit, coverage {cal.coverage}: {which}")
+    fig.tight_layout()
+    paths.append(out_dir / "mag_horizontal.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+
+    fig = plt.figure(figsize=(10, 5))
+    u, v = np.mgrid[0:2 * np.pi:24j, 0:np.pi:12j]
+    sphere = [f * np.cos(u) * np.sin(v), f * np.sin(u) * np.sin(v), f * np.cos(v)]
+    for i, (pts, title) in enumerate(((r - cal.hard_iron_ut, "raw - hard iron"), (c, "calibrated"))):
+        a = fig.add_subplot(1, 2, i + 1, projection="3d")
+        a.plot_wireframe(*sphere, color="0.8", lw=0.4)
+        a.scatter(pts[:, 0], pts[:, 1], pts[:, 2], s=1, alpha=0.5)
+        a.set_title(title)
+        a.set_xlabel("x")
+        a.set_ylabel("y")
+        a.set_zlabel("z")
+        a.set_box_aspect((1, 1, 1))
+    fig.suptitle(f"field samples on the fitted sphere ({f:.1f} uT)")
+    fig.tight_layout()
+    paths.append(out_dir / "mag_sphere.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+
+    fig, a = plt.subplots(figsize=(7, 4))
+    n_raw, n_cal = np.linalg.norm(raw, axis=1), np.linalg.norm(cal.apply(raw), axis=1)
+    bins = np.linspace(min(n_raw.min(), n_cal.min()), max(n_raw.max(), n_cal.max()), 80)
+    a.hist(n_raw, bins=bins, alpha=0.6, label=f"raw ({100 * n_raw.std() / n_raw.mean():.1f} %)")
+    a.hist(n_cal, bins=bins, alpha=0.6, label=f"calibrated ({cal.residual_pct:.2f} %)")
+    a.set_xlabel("field norm [uT]")
+    a.set_ylabel("samples")
+    a.legend()
+    a.set_title("field norm before and after (std / mean)")
+    fig.tight_layout()
+    paths.append(out_dir / "mag_norm_hist.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+    return paths
