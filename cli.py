@@ -247,6 +247,65 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _parse_spec(text: str) -> tuple[float, float]:
+    """``roll_pitch=1,heading=3`` -> (1.0, 3.0)."""
+    out = {"roll_pitch": 1.0, "heading": 3.0}
+    for part in filter(None, (p.strip() for p in text.split(","))):
+        key, _, val = part.partition("=")
+        if key not in out:
+            raise InputError(f"--spec {text!r}: unknown limit {key!r} (expected roll_pitch=DEG,heading=DEG)")
+        try:
+            value = float(val)
+        except ValueError:
+            raise InputError(f"--spec {text!r}: {key} = {val!r}, expected a number of degrees") from None
+        if not value > 0:
+            raise InputError(f"--spec {text!r}: {key} = {val!r}, expected a positive number of degrees")
+        out[key] = value
+    return out["roll_pitch"], out["heading"]
+
+
+def _parse_align(text: str | None) -> set[str]:
+    what = {p.strip() for p in (text or "").split(",") if p.strip()}
+    bad = what - {"time", "mount", "heading"}
+    if bad:
+        raise InputError(f"--align {text!r}: unknown {', '.join(sorted(bad))} (expected any of time,mount,heading)")
+    return what
+
+
+def _score_runs(runs: list[str], estimate: str, reference: str, align: str | None, spec: str,
+                out: Path) -> tuple[list[Any], list[Path]]:
+    from ahrsref.datasets.run import read_run
+    from ahrsref.eval.report import write_outputs, write_summary
+    from ahrsref.eval.score import score
+
+    what = _parse_align(align)
+    rp, hd = _parse_spec(spec)
+    loaded = [read_run(r) for r in runs]  # every run is read and checked before anything is written
+    results = [score(run, estimate, reference, what, rp, hd) for run in loaded]
+    if len(results) == 1:
+        return results, write_outputs(results[0], out)
+    names = [Path(r).name for r in runs]
+    if len(set(names)) != len(names):
+        raise InputError("score: two runs share a folder name; their outputs would collide under --out")
+    files = []
+    for name, res in zip(names, results, strict=True):
+        files += write_outputs(res, out / name)
+    return results, files + write_summary(results, out)
+
+
+def cmd_score(args: argparse.Namespace) -> int:
+    from ahrsref.eval.report import summary_text, text_table
+
+    out = Path(args.out)
+    results, _ = _score_runs(args.runs, args.estimate, args.reference, args.align, args.spec, out)
+    for res in results:
+        print(text_table(res))
+    if len(results) > 1:
+        print(summary_text(results))
+    print(f"score: wrote {out}", file=sys.stderr)
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from ahrsref.datasets.run import read_run, write_run
     from ahrsref.datasets.simulate import simulate
@@ -270,30 +329,34 @@ def cmd_demo(args: argparse.Namespace) -> int:
     shutil.copyfile(cal_json, run_dir / "calibration.json")
     result, smoothed, cal_used = _smooth_run(run_dir, None, None)
     print(_smooth_summary(result, smoothed, cal_used))
-    _demo_report(report, cal, result, plots)
-    print(f"demo: wrote {report / 'report.md'}; score (EKF against the reference) is not in this version.")
+    from ahrsref.eval.report import text_table, write_outputs
+    from ahrsref.eval.score import score
+
+    scored = score(read_run(run_dir), "ekf", "smoothed", {"heading"})
+    write_outputs(scored, report, extra_md=_demo_calibration_md(cal, result, plots, report))
+    print(text_table(scored))
+    print(f"demo: wrote {report} (report.md, report.html, metrics.json, plots, recording.rrd, evo zip); "
+          "the EKF is the simulator's degraded truth until the EKF replay exists.")
     return 0
 
 
-def _demo_report(report: Path, cal: Any, result: Any, plots: list[Path]) -> None:
+def _demo_calibration_md(cal: Any, result: Any, plots: list[Path], report: Path) -> list[str]:
     import numpy as np
 
     m = cal.mag
     sig = np.degrees(np.nanmedian(result.sigma_rpy_rad, axis=0))
-    lines = ["# ahrsref demo report", "",
-             "## Magnetometer calibration (the hand-tumbled calibration run)", "",
+    lines = ["", "## Magnetometer calibration (the tumbled calibration run)", "",
              f"- fit: {m.fit}, coverage {m.coverage} (spread {m.spread:.3f})",
              f"- hard iron [uT]: {np.round(m.hard_iron_ut, 2).tolist()} "
              f"+- {np.round(m.hard_iron_sigma_ut, 3).tolist()}",
              f"- soft iron: {np.round(m.soft_iron, 4).tolist()}",
              f"- field {m.field_norm_ut:.2f} uT; norm residual {m.raw_residual_pct:.2f} % raw, "
              f"{m.residual_pct:.2f} % calibrated", ""]
-    lines += [f"![{p.stem}](calibration/{p.name})" for p in plots]
-    lines += ["", "## Smoothed reference (the FMS run, calibration applied)", "",
+    lines += [f"![{p.stem}]({p.relative_to(report).as_posix()})" for p in plots]
+    lines += ["", "## The smoothed reference (the FMS run, calibration applied)", "",
               f"- model {result.model}, {result.keyframe_t_s.size} keyframes, {result.iterations} iterations",
-              f"- median sigma roll / pitch / yaw: {sig[0]:.3f} / {sig[1]:.3f} / {sig[2]:.3f} deg", ""]
-    report.mkdir(parents=True, exist_ok=True)
-    (report / "report.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
+              f"- median sigma roll / pitch / yaw: {sig[0]:.3f} / {sig[1]:.3f} / {sig[2]:.3f} deg"]
+    return lines
 
 
 # ---------------------------------------------------------------------------
@@ -373,11 +436,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plots", default=None, help="folder for the plots (default: OUT's folder/<stem>_plots)")
     p.set_defaults(func=cmd_calibrate)
 
+    p = sub.add_parser("score", parents=[common], help="score an attitude table against a reference")
+    p.add_argument("runs", nargs="+", metavar="RUN", help="run folder(s); several give a summary table too")
+    p.add_argument("--estimate", required=True, help="attitude table to score (e.g. ekf)")
+    p.add_argument("--reference", required=True, help="attitude table to score against (e.g. smoothed, reference)")
+    p.add_argument("--align", default=None, help="estimate and remove: any of time,mount,heading (default none)")
+    p.add_argument("--spec", default="roll_pitch=1,heading=3", help="limits in deg (default roll_pitch=1,heading=3)")
+    p.add_argument("--out", required=True, help="folder for metrics.json, the report, plots, recording and zip")
+    p.set_defaults(func=cmd_score)
+
     p = sub.add_parser("info", parents=[common], help="check a run folder and summarise it")
     p.add_argument("run", help="run folder")
     p.set_defaults(func=cmd_info)
 
-    p = sub.add_parser("demo", parents=[common], help="run the whole chain on a built-in simulated FMS run")
+    p = sub.add_parser("demo", parents=[common],
+                       help="simulate -> calibrate -> smooth -> score -> report on a built-in simulated FMS run")
     p.add_argument("--out", required=True, help="folder for DIR/run, DIR/calibration_run and DIR/report")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.set_defaults(func=cmd_demo)

@@ -100,3 +100,70 @@ def calibration_plots(raw_ut: np.ndarray, cal: Any, out_dir: Path, level: np.nda
     fig.savefig(paths[-1], dpi=110)
     plt.close(fig)
     return paths
+
+
+def score_plots(res: Any, out_dir: Path) -> list[Path]:
+    """Score figures for a `ScoreResult`: ``errors_time.png`` (roll, pitch, heading
+    error over time with the reference's 3-sigma band and the spec limits),
+    ``errors_hist.png`` and ``attitude_time.png`` (both attitudes over time:
+    the heading panel is the seed paper's Figure 5 / 8 view)."""
+    from ahrsref.geometry import quat_to_euler_zyx
+
+    plt = _pyplot()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t = res.t_s - res.t_s[0]
+    m = res.mask
+    step = max(1, t.size // 20000)
+    sl = slice(None, None, step)
+    names = ("roll", "pitch", "heading")
+    limits = (res.roll_pitch_limit_deg, res.roll_pitch_limit_deg, res.heading_limit_deg)
+    paths = []
+
+    fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
+    for i, (a, k, lim) in enumerate(zip(axes, names, limits, strict=True)):
+        e = np.where(m, res.errors_deg[k], np.nan)
+        a.plot(t[sl], e[sl], lw=0.8, label=f"{res.estimate} - {res.reference}")
+        if res.ref_sigma_deg is not None:
+            s3 = 3 * res.ref_sigma_deg[:, i]
+            a.fill_between(t[sl], -s3[sl], s3[sl], color="0.6", alpha=0.4, label="reference 3 sigma")
+        for sgn in (-1, 1):
+            a.axhline(sgn * lim, color="r", ls="--", lw=0.8)
+        a.set_ylabel(f"{k} error [deg]")
+        a.grid(True, alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[-1].set_xlabel("time [s]")
+    fig.suptitle(f"{res.run_name}: {res.estimate} against {res.reference} (red: spec limits)")
+    fig.tight_layout()
+    paths.append(out_dir / "errors_time.png")
+    fig.savefig(paths[-1], dpi=100)
+    plt.close(fig)
+
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.6))
+    for a, k, lim in zip(axes, names, limits, strict=True):
+        e = res.errors_deg[k][m]
+        a.hist(e, bins=60)
+        for sgn in (-1, 1):
+            a.axvline(sgn * lim, color="r", ls="--", lw=0.8)
+        a.set_xlabel(f"{k} error [deg]")
+        a.set_title(f"rms {np.sqrt(np.mean(e**2)):.3f}, max {np.abs(e).max():.3f}")
+    fig.tight_layout()
+    paths.append(out_dir / "errors_hist.png")
+    fig.savefig(paths[-1], dpi=100)
+    plt.close(fig)
+
+    fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
+    eul_e = np.degrees(quat_to_euler_zyx(res.q_est))[:, ::-1]
+    eul_r = np.degrees(quat_to_euler_zyx(res.q_ref))[:, ::-1]
+    for i, (a, k) in enumerate(zip(axes, names, strict=True)):
+        a.plot(t[sl], eul_r[sl, i], lw=1.0, label=res.reference)
+        a.plot(t[sl], eul_e[sl, i], lw=0.8, label=res.estimate)
+        a.set_ylabel(f"{k} [deg]")
+        a.grid(True, alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[-1].set_xlabel("time [s]")
+    fig.suptitle(f"{res.run_name}: attitude over time")
+    fig.tight_layout()
+    paths.append(out_dir / "attitude_time.png")
+    fig.savefig(paths[-1], dpi=100)
+    plt.close(fig)
+    return paths

@@ -1,0 +1,213 @@
+"""Render a score: metrics.json (DESIGN.md), details.json, PNG plots, report.md,
+report.html (plots embedded), recording.rrd and an evo result zip.
+
+Everything is written into a temporary folder beside ``out_dir`` first and
+moved in only when all of it succeeded (no partial output).
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from ahrsref.eval.metrics import AXES
+from ahrsref.eval.score import ScoreResult, fmt, summary_rows
+
+
+def table_md(res: ScoreResult) -> list[str]:
+    lines = ["| error [deg] | mean | mean abs | std | rms | max abs | p95 abs |", "|---|---|---|---|---|---|---|"]
+    for k in AXES:
+        s = res.stats[k]
+        lines.append(f"| {k} | " + " | ".join(fmt(s[c]) for c in ("mean", "mean_abs", "std", "rms", "max_abs",
+                                                                     "p95_abs")) + " |")
+    return lines
+
+
+def text_table(res: ScoreResult) -> str:
+    """The short table ``score`` prints."""
+    out = [f"{res.run_name}: {res.estimate} against {res.reference}, {res.samples} samples",
+           f"{'error [deg]':<12} {'rms':>8} {'max abs':>8} {'mean':>8}"]
+    for k in AXES:
+        s = res.stats[k]
+        out.append(f"{k:<12} {fmt(s['rms']):>8} {fmt(s['max_abs']):>8} {fmt(s['mean']):>8}")
+    a = res.alignment
+    out.append(f"alignment: time {a.time_offset_s * 1e3:+.1f} ms, mount (roll, pitch, yaw) "
+               f"({a.mount_rpy_deg[0]:+.3f}, {a.mount_rpy_deg[1]:+.3f}, {a.mount_rpy_deg[2]:+.3f}) deg, "
+               f"heading {a.heading_offset_deg:+.3f} deg")
+    out.append(f"spec (roll/pitch < {res.roll_pitch_limit_deg:g} deg, heading < {res.heading_limit_deg:g} deg "
+               f"on every sample): {'PASS' if res.passed else 'FAIL'}")
+    cert = res.details.get("reference_certifies")
+    if cert is not None and not cert["certifies"]:
+        sh = cert["share"]
+        out.append(f"note: the reference is not good enough to certify the spec everywhere (3 sigma below a third "
+                   f"of the limit on {100 * sh['roll']:.0f} / {100 * sh['pitch']:.0f} / {100 * sh['heading']:.0f} % "
+                   "of samples, roll / pitch / heading)")
+    return "\n".join(out)
+
+
+def _markdown(res: ScoreResult, plots: list[Path], extra: list[str]) -> str:
+    d = res.details
+    a = res.alignment
+    lines = [f"# {res.run_name}: {res.estimate} against {res.reference}", "",
+             f"{res.samples} scored samples over {res.t_s[res.mask][-1] - res.t_s[res.mask][0]:.1f} s. "
+             "The error is est * ref^-1 in the nav frame (DESIGN.md).", "",
+             "## Spec check", "",
+             f"- roll / pitch < {res.roll_pitch_limit_deg:g} deg and heading < {res.heading_limit_deg:g} deg on "
+             f"every scored sample: **{'PASS' if res.passed else 'FAIL'}** (on RMS: "
+             f"{'pass' if d['spec_rms']['pass'] else 'fail'})"]
+    cert = d.get("reference_certifies")
+    if cert is not None:
+        sh = cert["share"]
+        verdict = "it can certify the spec" if cert["certifies"] else \
+            "**it is not good enough to certify the spec** on all of the run"
+        lines.append(f"- reference sigma: 3 sigma below a third of the limit on {100 * sh['roll']:.1f} / "
+                     f"{100 * sh['pitch']:.1f} / {100 * sh['heading']:.1f} % of samples (roll / pitch / heading): "
+                     f"{verdict}")
+    lines += ["", "## Alignment (estimate minus reference)", "",
+              f"- time offset {a.time_offset_s:+.4f} s (positive: the estimate lags)",
+              f"- mounting (roll, pitch, yaw) ({a.mount_rpy_deg[0]:+.3f}, {a.mount_rpy_deg[1]:+.3f}, "
+              f"{a.mount_rpy_deg[2]:+.3f}) deg", f"- heading offset {a.heading_offset_deg:+.3f} deg"]
+    lines += [f"- note: {n}" for n in a.notes]
+    lines += ["", "## Errors (whole run)", "", *table_md(res), "",
+              "## By segment (rest: the IMU rest detector; turns: the reference yaw rate)", "",
+              "| segment | samples | roll rms | pitch rms | heading rms | total rms |", "|---|---|---|---|---|---|"]
+    for name, seg in res.segments.items():
+        e = seg["errors_deg"]
+        lines.append(f"| {name} | {seg['samples']} | {fmt(e['roll']['rms'])} | {fmt(e['pitch']['rms'])} | "
+                     f"{fmt(e['heading']['rms'])} | {fmt(e['total']['rms'])} |")
+    lines += ["", "## Static test (per rest span of 5 s or more: mean error, the paper's Table 2)", ""]
+    if d["static_positions"]:
+        lines += ["| span [s] | roll | pitch | heading |", "|---|---|---|---|"]
+        for p in d["static_positions"]:
+            lines.append(f"| {p['t_start_s']:.1f}-{p['t_end_s']:.1f} | {p['roll_mean_deg']:+.3f} | "
+                         f"{p['pitch_mean_deg']:+.3f} | {p['heading_mean_deg']:+.3f} |")
+    else:
+        lines.append("No rest span of 5 s or more.")
+    dyn = d["dynamic"]
+    lines += ["", "## Dynamic test (error std over the motion, the paper's Figure 6)", "",
+              f"- roll {fmt(dyn['roll_std_deg'])} deg, pitch {fmt(dyn['pitch_std_deg'])} deg", "",
+              "## Trend (divergence check, the paper's Figure 8)", ""]
+    for k, tr in d["trend"].items():
+        lines.append(f"- {k}: {tr['deg_per_h']:+.3f} deg/h, {tr['change_over_run_deg']:+.3f} deg over the run"
+                     f"{' (**diverging**)' if tr['diverging'] else ''}")
+    h = d["heading_max_abs_vs_limit"]
+    lines += [f"- heading max abs {fmt(h['max_abs_deg'])} deg against the {h['limit_deg']:g} deg bound", "",
+              "## Plots", ""]
+    lines += [f"![{p.stem}]({p.name})" for p in plots]
+    lines += ["", "Also here: `metrics.json`, `details.json`, `recording.rrd` (rerun), "
+              f"`{res.estimate}_vs_{res.reference}.zip` (evo_res).", *extra]
+    return "\n".join(lines) + "\n"
+
+
+def _html(markdown: str, folders: list[Path]) -> str:
+    """A plain HTML rendering of the report with the PNGs embedded (no Markdown library)."""
+    body: list[str] = []
+    in_table = False
+    for line in markdown.splitlines():
+        if line.startswith("|"):
+            cells = [c.strip() for c in line.strip("|").split("|")]
+            if set("".join(cells)) <= set("-"):
+                continue
+            if not in_table:
+                body.append("<table>")
+                in_table = True
+            body.append("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in cells) + "</tr>")
+            continue
+        if in_table:
+            body.append("</table>")
+            in_table = False
+        if line.startswith("!["):
+            name = line[line.index("(") + 1:line.rindex(")")]
+            src = next((f / name for f in folders if (f / name).is_file()), None)
+            if src is not None:
+                data = base64.b64encode(src.read_bytes()).decode("ascii")
+                body.append(f'<p><img alt="{html.escape(name)}" src="data:image/png;base64,{data}" '
+                            'style="max-width:100%"></p>')
+        elif line.startswith("#"):
+            level = len(line) - len(line.lstrip("#"))
+            body.append(f"<h{level}>{html.escape(line.lstrip('#').strip())}</h{level}>")
+        elif line.startswith("- "):
+            body.append(f"<li>{html.escape(line[2:]).replace('**', '')}</li>")
+        elif line.strip():
+            body.append(f"<p>{html.escape(line).replace('**', '')}</p>")
+    if in_table:
+        body.append("</table>")
+    style = "body{font-family:sans-serif;max-width:1000px;margin:auto}td{border:1px solid #ccc;padding:2px 6px}"
+    return f"<!doctype html><html><head><meta charset='utf-8'><style>{style}</style></head><body>" + \
+        "\n".join(body) + "</body></html>\n"
+
+
+def write_outputs(res: ScoreResult, out_dir: Path, extra_md: list[str] | None = None,
+                  extra_files: dict[str, Path] | None = None) -> list[Path]:
+    """Write every output of ``res`` into ``out_dir``; returns the files written.
+
+    ``extra_md`` lines end the report; ``extra_files`` (name -> path) are
+    copied beside it first, so the report can refer to them.
+    """
+    from ahrsref.eval.evo import write_evo_zip
+    from ahrsref.eval.plots import score_plots
+    from ahrsref.eval.recording import write_recording
+
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
+    try:
+        for name, src in (extra_files or {}).items():
+            (tmp / name).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(src, tmp / name)
+        (tmp / "metrics.json").write_text(json.dumps(res.metrics_json(), indent=2) + "\n", encoding="utf-8")
+        (tmp / "details.json").write_text(json.dumps(res.details_json(), indent=2) + "\n", encoding="utf-8")
+        plots = score_plots(res, tmp)
+        write_recording(res, tmp / "recording.rrd")
+        write_evo_zip(res, tmp / f"{res.estimate}_vs_{res.reference}.zip")
+        md = _markdown(res, plots, extra_md or [])
+        (tmp / "report.md").write_text(md, encoding="utf-8")
+        (tmp / "report.html").write_text(_html(md, [tmp, out_dir]), encoding="utf-8")
+        out_dir.mkdir(parents=True, exist_ok=True)
+        written = []
+        for f in sorted(tmp.rglob("*")):
+            if f.is_file():
+                dest = out_dir / f.relative_to(tmp)
+                dest.parent.mkdir(parents=True, exist_ok=True)
+                os.replace(f, dest)
+                written.append(dest)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return written
+
+
+def write_summary(results: list[ScoreResult], out_dir: Path) -> list[Path]:
+    """summary.csv and summary.md across runs (like evo_res's table)."""
+    import pandas as pd
+
+    rows = summary_rows(results)
+    df = pd.DataFrame(rows)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    csv = out_dir / "summary.csv"
+    df.to_csv(csv, index=False)
+    cols = ["run", "samples", *[f"{k}_rms" for k in AXES], "pass"]
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for r in rows:
+        lines.append("| " + " | ".join(fmt(r[c]) if isinstance(r[c], float) else str(r[c]) for c in cols) + " |")
+    md = out_dir / "summary.md"
+    md.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return [csv, md]
+
+
+def summary_text(results: list[ScoreResult]) -> str:
+    rows = summary_rows(results)
+    head = f"{'run':<32} {'samples':>8} {'roll rms':>9} {'pitch rms':>9} {'head rms':>9} {'total rms':>9}  spec"
+    out = [head]
+    for r in rows:
+        out.append(f"{r['run'][:32]:<32} {r['samples']:>8} {fmt(r['roll_rms']):>9} {fmt(r['pitch_rms']):>9} "
+                   f"{fmt(r['heading_rms']):>9} {fmt(r['total_rms']):>9}  {'PASS' if r['pass'] else 'FAIL'}")
+    vals = np.array([[r['roll_rms'], r['pitch_rms'], r['heading_rms'], r['total_rms']] for r in rows], dtype=float)
+    m = np.nanmean(vals, axis=0)
+    out.append(f"{'mean':<32} {'':>8} {m[0]:>9.3f} {m[1]:>9.3f} {m[2]:>9.3f} {m[3]:>9.3f}")
+    return "\n".join(out)

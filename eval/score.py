@@ -1,0 +1,224 @@
+"""Score one attitude table of a run against another (``ahrsref score``).
+
+`score` returns a typed `ScoreResult`; `ahrsref.eval.report` renders it.
+The estimate's samples are the scoring grid: the reference is slerped to
+them (after alignment); samples where either is missing (NaN, outside the
+reference, a gap in it) or outside the run's ``scored`` mask are left out.
+
+Besides DESIGN.md's metrics (``metrics_json``), ``details_json`` holds:
+
+* ``segments``: the STATS per segment (rest, motion, turn, straight);
+* ``reference_certifies``: for a reference with sigma columns, the share of
+  samples whose reference is good enough to certify the spec (3 sigma_ref
+  below a third of the limit), per axis, and whether that share reaches 95 %;
+* the seed paper's evaluations: ``static_positions`` (per rest span of 5 s or
+  more, by the IMU's rest detector, the mean error per axis, its Table 2), ``dynamic`` (roll and pitch
+  error std over the motion, its Figure 6), and ``trend`` (the least-squares
+  slope of each error over the run in deg/h, its Figure 8's divergence check:
+  ``diverging`` when the fitted change over the run exceeds a third of the
+  limit).
+
+Spec: pass when roll and pitch stay below ``roll_pitch_limit_deg`` and heading
+below ``heading_limit_deg`` on every scored sample (max_abs: the seed paper's
+FMS test draws the bound as a limit, not an average); the RMS verdict is in
+the details.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ahrsref.datasets.run import Run
+from ahrsref.errors import InputError
+from ahrsref.eval import align as al
+from ahrsref.eval.metrics import AXES, all_stats, errors_deg, segments
+
+STATIC_MIN_S = 5.0
+CERTIFY_SHARE = 0.95
+
+
+@dataclass
+class ScoreResult:
+    """Errors of ``estimate`` against ``reference`` and everything derived from them."""
+
+    run_name: str
+    estimate: str
+    reference: str
+    t_s: np.ndarray
+    errors_deg: dict[str, np.ndarray]
+    mask: np.ndarray
+    alignment: al.Alignment
+    stats: dict[str, Any]
+    roll_pitch_limit_deg: float
+    heading_limit_deg: float
+    q_est: np.ndarray
+    q_ref: np.ndarray
+    ref_sigma_deg: np.ndarray | None
+    segments: dict[str, Any] = field(default_factory=dict)
+    details: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def samples(self) -> int:
+        return int(self.mask.sum())
+
+    @property
+    def passed(self) -> bool:
+        s = self.stats
+        vals = [s["roll"]["max_abs"], s["pitch"]["max_abs"], s["heading"]["max_abs"]]
+        if any(v is None for v in vals):
+            return False
+        return bool(vals[0] < self.roll_pitch_limit_deg and vals[1] < self.roll_pitch_limit_deg
+                    and vals[2] < self.heading_limit_deg)
+
+    def metrics_json(self) -> dict[str, Any]:
+        """DESIGN.md's metrics.json, exactly its keys."""
+        return {"estimate": self.estimate, "reference": self.reference, "samples": self.samples,
+                "alignment": self.alignment.to_json(), "errors_deg": self.stats,
+                "spec": {"roll_pitch_limit_deg": self.roll_pitch_limit_deg,
+                         "heading_limit_deg": self.heading_limit_deg, "pass": self.passed}}
+
+    def details_json(self) -> dict[str, Any]:
+        return {"run": self.run_name, "segments": self.segments, "alignment_notes": self.alignment.notes,
+                **self.details}
+
+
+def _scored_mask(run: Run, t: np.ndarray) -> np.ndarray:
+    if run.scored is None or len(run.scored) == 0:
+        return np.ones(t.size, dtype=bool)
+    ts = run.scored["t"].to_numpy()
+    sc = run.scored["scored"].to_numpy().astype(bool)
+    i = np.clip(np.searchsorted(ts, t), 1, max(ts.size - 1, 1))
+    nearest = np.where(np.abs(t - ts[i - 1]) <= np.abs(ts[np.minimum(i, ts.size - 1)] - t), i - 1, i)
+    return sc[np.clip(nearest, 0, ts.size - 1)]
+
+
+def _attitude(run: Run, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    if name not in run.attitude:
+        have = ", ".join(sorted(run.attitude)) or "none"
+        raise InputError(f"{run.name}: no attitude table {name!r} (the run has: {have})")
+    df = run.attitude[name]
+    q = df[["qw", "qx", "qy", "qz"]].to_numpy(dtype=np.float64)
+    sig = None
+    if {"sigma_roll", "sigma_pitch", "sigma_yaw"} <= set(df.columns):
+        sig = np.degrees(df[["sigma_roll", "sigma_pitch", "sigma_yaw"]].to_numpy(dtype=np.float64))
+    return df["t"].to_numpy(dtype=np.float64), q, sig
+
+
+def _imu_rest(run: Run, t: np.ndarray) -> np.ndarray:
+    """The IMU rest detector at times ``t`` (and the speed near zero, with a speed stream)."""
+    from ahrsref.calibration.inertial import rest_spans
+
+    ti = run.t_s
+    still = np.zeros(ti.size, dtype=bool)
+    for a, b in rest_spans(ti, run.imu[["gx", "gy", "gz"]].to_numpy(), run.f_b_m_s2):
+        still[a:b] = True
+    if "speed" in run.aiding and len(run.aiding["speed"]) >= 2:
+        sp = run.aiding["speed"]
+        still &= np.interp(ti, sp["t"].to_numpy(), sp["speed_m_s"].to_numpy()) < 0.05
+    idx = np.clip(np.searchsorted(ti, t), 0, ti.size - 1)
+    out: np.ndarray = still[idx] & (t >= ti[0]) & (t <= ti[-1])
+    return out
+
+
+def _rest_spans(t: np.ndarray, rest: np.ndarray) -> list[tuple[int, int]]:
+    edges = np.flatnonzero(np.diff(np.r_[0, rest.astype(np.int8), 0]))
+    return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2], strict=True)
+            if t[b - 1] - t[a] >= STATIC_MIN_S]
+
+
+def score(run: Run, estimate: str, reference: str, align: set[str] | None = None,
+          roll_pitch_limit_deg: float = 1.0, heading_limit_deg: float = 3.0) -> ScoreResult:
+    """Score ``estimate`` against ``reference`` (attitude table names of ``run``)."""
+    what = set(align or ())
+    bad = what - {"time", "mount", "heading"}
+    if bad:
+        raise InputError(f"--align {','.join(sorted(bad))}: expected any of time, mount, heading")
+    t_e, q_e, _ = _attitude(run, estimate)
+    t_r, q_r, sig_r = _attitude(run, reference)
+    if t_e[-1] < t_r[0] or t_r[-1] < t_e[0]:
+        raise InputError(f"{run.name}: {estimate} ({t_e[0]:.2f}-{t_e[-1]:.2f} s) and {reference} "
+                         f"({t_r[0]:.2f}-{t_r[-1]:.2f} s) do not overlap in time")
+    # the reference may have NaN rows (lost tracking): drop them, but not across a gap
+    ok_r = np.isfinite(q_r).all(axis=1)
+    alignment = al.align(t_e, q_e, t_r[ok_r], q_r[ok_r], what) if what else al.Alignment()
+    q_ref = al.apply(alignment, t_e, t_r[ok_r], q_r[ok_r])
+    # no slerp across a reference gap (NaN rows or a time gap over 2 x its median step)
+    dt_r = float(np.median(np.diff(t_r))) if t_r.size > 1 else 0.0
+    good_t = t_r[ok_r]
+    j = np.clip(np.searchsorted(good_t, t_e - alignment.time_offset_s), 1, max(good_t.size - 1, 1))
+    gap = (good_t[np.minimum(j, good_t.size - 1)] - good_t[j - 1]) > 2.0 * dt_r + 1e-9
+    q_ref[gap] = np.nan
+    sigma = None
+    if sig_r is not None:
+        sigma = np.column_stack([np.interp(t_e - alignment.time_offset_s, t_r, sig_r[:, i]) for i in range(3)])
+    err = errors_deg(q_e, q_ref)
+    mask = np.isfinite(q_e).all(axis=1) & np.isfinite(q_ref).all(axis=1) & _scored_mask(run, t_e)
+    if mask.sum() == 0:
+        raise InputError(f"{run.name}: no sample where both {estimate} and {reference} are valid "
+                         "(and scored)")
+    res = ScoreResult(run_name=run.name, estimate=estimate, reference=reference, t_s=t_e, errors_deg=err,
+                      mask=mask, alignment=alignment, stats=all_stats(err, mask),
+                      roll_pitch_limit_deg=float(roll_pitch_limit_deg), heading_limit_deg=float(heading_limit_deg),
+                      q_est=q_e, q_ref=q_ref, ref_sigma_deg=sigma)
+    seg = segments(t_e, q_ref, _imu_rest(run, t_e))
+    res.segments = {name: {"samples": int((m & mask).sum()), "errors_deg": all_stats(err, m & mask)}
+                    for name, m in seg.items()}
+    _paper_sections(res, seg["rest"])
+    return res
+
+
+def _paper_sections(res: ScoreResult, rest: np.ndarray) -> None:
+    t, err, mask = res.t_s, res.errors_deg, res.mask
+    d: dict[str, Any] = {}
+    s = res.stats
+    d["spec_rms"] = {"pass": bool(
+        s["roll"]["rms"] < res.roll_pitch_limit_deg and s["pitch"]["rms"] < res.roll_pitch_limit_deg
+        and s["heading"]["rms"] < res.heading_limit_deg)}
+    if res.ref_sigma_deg is not None:
+        limits = np.array([res.roll_pitch_limit_deg, res.roll_pitch_limit_deg, res.heading_limit_deg])
+        good = 3.0 * res.ref_sigma_deg[mask] < limits / 3.0
+        share = good.mean(axis=0)
+        d["reference_certifies"] = {
+            "share": {"roll": float(share[0]), "pitch": float(share[1]), "heading": float(share[2])},
+            "rule": "3 sigma_ref < limit / 3", "required_share": CERTIFY_SHARE,
+            "certifies": bool((share >= CERTIFY_SHARE).all())}
+    spans = _rest_spans(t, rest & mask)
+    d["static_positions"] = [
+        {"t_start_s": float(t[a]), "t_end_s": float(t[b - 1]),
+         **{f"{k}_mean_deg": float(np.nanmean(err[k][a:b][mask[a:b]])) for k in ("roll", "pitch", "heading")}}
+        for a, b in spans]
+    moving = mask & ~rest
+    d["dynamic"] = {f"{k}_std_deg": (float(np.std(err[k][moving])) if moving.any() else None)
+                    for k in ("roll", "pitch")}
+    trend: dict[str, Any] = {}
+    span_h = float(t[mask][-1] - t[mask][0]) / 3600.0 if mask.sum() > 1 else 0.0
+    for k, lim in (("roll", res.roll_pitch_limit_deg), ("pitch", res.roll_pitch_limit_deg),
+                   ("heading", res.heading_limit_deg)):
+        if mask.sum() > 10 and span_h > 0:
+            slope = float(np.polyfit((t[mask] - t[mask][0]) / 3600.0, err[k][mask], 1)[0])
+            trend[k] = {"deg_per_h": slope, "change_over_run_deg": slope * span_h,
+                        "diverging": bool(abs(slope * span_h) > lim / 3.0)}
+    d["trend"] = trend
+    d["heading_max_abs_vs_limit"] = {"max_abs_deg": s["heading"]["max_abs"], "limit_deg": res.heading_limit_deg}
+    res.details = d
+
+
+def summary_rows(results: list[ScoreResult]) -> list[dict[str, Any]]:
+    """One row per result (the table ``score`` prints and writes for several runs)."""
+    rows = []
+    for r in results:
+        row: dict[str, Any] = {"run": r.run_name, "samples": r.samples}
+        for k in AXES:
+            row[f"{k}_rms"] = r.stats[k]["rms"]
+            row[f"{k}_max"] = r.stats[k]["max_abs"]
+        row["pass"] = r.passed
+        rows.append(row)
+    return rows
+
+
+def fmt(x: float | None, nd: int = 3) -> str:
+    return "n/a" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{nd}f}"
