@@ -147,8 +147,42 @@ def cmd_smooth(args: argparse.Namespace) -> int:
     return 0
 
 
+#: The files `calibrate` puts in its plots folder; a folder holding anything else is not replaced.
+CALIBRATION_PLOTS = ("mag_horizontal.png", "mag_sphere.png", "mag_norm_hist.png")
+
+
+def _check_calibration_paths(run_dir: Path, out: Path, plots: Path) -> None:
+    """Refuse output paths that would overwrite or delete what is not ours (exit 2)."""
+    def inside(a: Path, b: Path) -> bool:
+        return a == b or b in a.parents
+
+    run = run_dir.resolve()
+    o, p = out.resolve(), plots.resolve()
+    if out.suffix.lower() != ".json":
+        raise InputError(f"--out {out}: expected a .json file path")
+    if out.exists() and not out.is_file():
+        raise InputError(f"--out {out}: exists and is not a file")
+    if (o.parent == run and o.name == "meta.json") or inside(o, run / "attitude") or inside(o, run / "aiding"):
+        raise InputError(f"--out {out}: would overwrite a table of the run (expected another name)")
+    for parent in (out.parent, plots.parent):
+        for a in (parent, *parent.parents):
+            if a.exists() and not a.is_dir():
+                raise InputError(f"{parent}: {a} is a file, expected a folder")
+    if inside(o, p):
+        raise InputError(f"--out {out} is inside --plots {plots}: expected them apart")
+    if p == run or inside(run, p):
+        raise InputError(f"--plots {plots}: the run folder or one holding it (expected a folder of its own)")
+    if plots.exists():
+        if not plots.is_dir():
+            raise InputError(f"--plots {plots}: exists and is not a folder")
+        other = sorted(f.name for f in plots.iterdir() if f.name not in CALIBRATION_PLOTS)
+        if other:
+            raise InputError(f"--plots {plots}: holds files calibrate did not write ({', '.join(other[:3])}); "
+                             "expected a new folder or one of earlier calibration plots")
+
+
 def _write_calibration(result: Any, raw_ut: Any, out: Path, plots: Path, level: Any = None) -> list[Path]:
-    """Plots into ``plots`` (replaced whole) and the JSON at ``out`` (atomic), plots first."""
+    """The plots and the JSON, each built aside first and moved in only when both exist."""
     import json
     import os
     import shutil
@@ -159,20 +193,40 @@ def _write_calibration(result: Any, raw_ut: Any, out: Path, plots: Path, level: 
     plots.parent.mkdir(parents=True, exist_ok=True)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp_dir = Path(tempfile.mkdtemp(prefix=f".{plots.name}.", dir=plots.parent))
+    tmp_dir.chmod(0o755)
+    tmp_json = ""
     try:
         files = calibration_plots(raw_ut, result.mag, tmp_dir, level)
         fd, tmp_json = tempfile.mkstemp(prefix=f".{out.name}.", dir=out.parent)
         with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            json.dump(result.to_json(), fh, indent=2)
+            json.dump(_json_safe(result.to_json()), fh, indent=2, allow_nan=False)
             fh.write("\n")
+        os.chmod(tmp_json, 0o644)
         if plots.exists():
-            shutil.rmtree(plots)
+            for f in plots.iterdir():  # only earlier calibration plots (checked before)
+                f.unlink()
+            plots.rmdir()
         tmp_dir.rename(plots)
         os.replace(tmp_json, out)
     except BaseException:
         shutil.rmtree(tmp_dir, ignore_errors=True)
+        if tmp_json:
+            Path(tmp_json).unlink(missing_ok=True)
         raise
     return [plots / f.name for f in files]
+
+
+def _json_safe(obj: Any) -> Any:
+    """NaN and infinities as null (JSON has neither)."""
+    import math
+
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_json_safe(v) for v in obj]
+    return obj
 
 
 def _level_mask(run: Any) -> Any:
@@ -231,10 +285,11 @@ def _calibrate_run(run_dir: Path, out: Path | None, plots: Path | None, fit: str
     from ahrsref.calibration import calibrate
     from ahrsref.datasets.run import read_run
 
-    run = read_run(run_dir)
-    result = calibrate(run, fit)
     out = out or run_dir / "calibration.json"
     plots = plots or out.parent / f"{out.stem}_plots"
+    _check_calibration_paths(run_dir, out, plots)
+    run = read_run(run_dir)
+    result = calibrate(run, fit, source=str(run_dir))
     assert run.mag is not None  # calibrate refuses a run without one
     files = _write_calibration(result, run.mag[["mx", "my", "mz"]].to_numpy(), out, plots, _level_mask(run))
     return result, out, files

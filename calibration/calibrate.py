@@ -68,7 +68,10 @@ class CalibrationResult:
 
 def _decimal_year(text: Any, source: str) -> float:
     try:
-        d = date.fromisoformat(str(text)[:10])
+        text = str(text)
+        d = date.fromisoformat(text[:10])
+        if len(text) > 10 and text[10] not in "T ":
+            raise ValueError(text)
     except ValueError:
         raise InputError(f"{source}: date {text!r}, expected an ISO date (YYYY-MM-DD)") from None
     start = date(d.year, 1, 1)
@@ -78,8 +81,10 @@ def _decimal_year(text: Any, source: str) -> float:
 def wmm_compare(meta: dict[str, Any], field_norm_ut: float, dip_deg: float, source: str) -> dict[str, Any] | None:
     """The WMM field at meta's location and date beside the fitted one (None without both)."""
     loc, when = meta.get("location"), meta.get("date")
-    if not isinstance(loc, dict) or when is None:
+    if loc is None or when is None:
         return None
+    if not isinstance(loc, dict):
+        raise InputError(f"{source}: location {loc!r}, expected an object with lat_deg, lon_deg (and alt_m)")
     try:
         lat, lon = float(loc["lat_deg"]), float(loc["lon_deg"])
         alt_km = float(loc.get("alt_m", 0.0)) / 1000.0
@@ -87,6 +92,8 @@ def wmm_compare(meta: dict[str, Any], field_norm_ut: float, dip_deg: float, sour
         raise InputError(f"{source}: location needs numbers lat_deg, lon_deg (and alt_m)") from None
     if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 360.0):
         raise InputError(f"{source}: location lat_deg {lat}, lon_deg {lon} out of range (degrees)")
+    if not -1e4 <= alt_km * 1000.0 <= 1e6:
+        raise InputError(f"{source}: location alt_m {alt_km * 1000.0:g}, expected metres between -10 km and 1000 km")
     year = _decimal_year(when, source)
     from pygeomag import GeoMag
 
@@ -126,12 +133,16 @@ def _smoother_residual(run: Run, cal: MagCalibration) -> tuple[np.ndarray, np.nd
     return res.hard_iron_ut, res.hard_iron_sigma_ut
 
 
-def calibrate(run: Run, fit: str = "auto", residual_check: bool = True) -> CalibrationResult:
-    """Calibrate ``run`` (magnetometer, gyro bias, accelerometer) with ``fit`` for the field."""
+def calibrate(run: Run, fit: str = "auto", residual_check: bool = True, source: str | None = None) -> CalibrationResult:
+    """Calibrate ``run`` (magnetometer, gyro bias, accelerometer) with ``fit`` for the field.
+
+    ``source`` (the run folder) names the files in error messages.
+    """
+    where = source or run.name
     if run.mag is None or len(run.mag) == 0:
-        raise InputError(f"{run.name}: no magnetometer table (mag.parquet), expected field samples in uT")
+        raise InputError(f"{where}/mag.parquet: no magnetometer table, expected field samples in uT")
     raw = run.mag[["mx", "my", "mz"]].to_numpy(dtype=np.float64)
-    mag = calibrate_mag(raw, fit, source=f"{run.name}: mag")
+    mag = calibrate_mag(raw, fit, source=f"{where}/mag.parquet")
     t = run.t_s
     gyro = run.imu[["gx", "gy", "gz"]].to_numpy(dtype=np.float64)
     f_b = run.f_b_m_s2
@@ -142,10 +153,21 @@ def calibrate(run: Run, fit: str = "auto", residual_check: bool = True) -> Calib
     for a, b in spans:
         rest[a:b] = True
     t_mag = run.mag["t"].to_numpy()
-    mag_at_imu = np.column_stack([np.interp(t, t_mag, raw[:, i]) for i in range(3)])
-    dip = measured_dip(f_b, mag.apply(mag_at_imu), rest)
-    wmm = wmm_compare(run.meta, mag.field_norm_ut, dip, f"{run.name}: meta.json")
     notes = list(mag.notes)
+    overlap = max(0.0, min(t[-1], t_mag[-1]) - max(t[0], t_mag[0]))
+    if overlap < 0.5 * max(t_mag[-1] - t_mag[0], 1e-9):
+        warnings.warn(f"{where}: mag.parquet ({t_mag[0]:.2f}-{t_mag[-1]:.2f} s) and imu.parquet "
+                      f"({t[0]:.2f}-{t[-1]:.2f} s) overlap for {overlap:.2f} s only: no dip measured",
+                      AhrsrefWarning, stacklevel=2)
+        notes.append("dip: not measured (the magnetometer and the IMU barely overlap in time)")
+        dip = float("nan")
+    else:
+        mag_at_imu = np.column_stack([np.interp(t, t_mag, raw[:, i]) for i in range(3)])
+        inside = (t >= t_mag[0]) & (t <= t_mag[-1])
+        dip = measured_dip(f_b, mag.apply(mag_at_imu), rest & inside)
+    wmm = wmm_compare(run.meta, mag.field_norm_ut, dip, f"{where}/meta.json")
+    if wmm is None and ("location" in run.meta) != ("date" in run.meta):
+        notes.append("World Magnetic Model: not compared (meta.json needs both location and date)")
     if g is None:
         notes.append("gyro bias: no rest span (1 s windows, gyro std < 0.005 rad/s, accelerometer std < 0.05 m/s^2, "
                      "for 2 s or more)")
@@ -156,7 +178,7 @@ def calibrate(run: Run, fit: str = "auto", residual_check: bool = True) -> Calib
     if residual_check:
         try:
             resid, resid_sig = _smoother_residual(run, mag)
-        except InputError as exc:
-            notes.append(f"smoother residual hard iron: not computed ({exc})")
+        except (InputError, RuntimeError) as exc:  # a diagnostic: its failure does not stop the calibration
+            notes.append(f"smoother residual hard iron: not computed ({str(exc).strip().splitlines()[0]})")
     return CalibrationResult(mag=mag, gyro=g, accel=acc, dip_deg=dip, wmm=wmm, smoother_residual_ut=resid,
                              smoother_residual_sigma_ut=resid_sig, notes=notes)

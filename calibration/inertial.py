@@ -131,6 +131,8 @@ def accel_calibration(accel: np.ndarray, spans: list[tuple[int, int]], iteration
     counts = np.array([b - a for a, b in spans], dtype=np.float64)
     noise = np.sqrt(np.mean(np.concatenate([(accel[a:b] - accel[a:b].mean(axis=0)) ** 2 for a, b in spans]),
                             axis=0).mean())
+    # a quantised accelerometer can show no noise at all within a span: its step then bounds it
+    noise = max(float(noise), 1e-4)
     half_g = 0.5 * G0_M_S2
     for axis, name in enumerate("xyz"):
         if not ((f[:, axis] > half_g).any() and (f[:, axis] < -half_g).any()):
@@ -139,9 +141,11 @@ def accel_calibration(accel: np.ndarray, spans: list[tuple[int, int]], iteration
     b = np.zeros(3)
     s = np.zeros(3)
     w = np.sqrt(counts) / noise  # whitening: sigma of a span mean = noise / sqrt(N)
-    cov = np.eye(6)
+    cov: np.ndarray = np.eye(6)
     r = np.zeros(n_pos)
     for _ in range(iterations):
+        if not (np.isfinite(b).all() and np.isfinite(s).all()):
+            break
         u = (f - b) / (1.0 + s)
         nu = np.linalg.norm(u, axis=1)
         r = nu - G0_M_S2
@@ -150,10 +154,12 @@ def accel_calibration(accel: np.ndarray, spans: list[tuple[int, int]], iteration
         j_s = -g * u / (1.0 + s)
         jac = np.hstack([j_b, j_s]) * w[:, None]
         jtj = jac.T @ jac
-        step = np.linalg.solve(jtj, -jac.T @ (r * w))
+        step = np.linalg.lstsq(jtj, -jac.T @ (r * w), rcond=None)[0]
         b, s = b + step[:3], s + step[3:]
-        cov = np.linalg.inv(jtj)
+        cov = np.linalg.pinv(jtj)
         if np.abs(step).max() < 1e-12:
             break
     sig = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    if not (np.isfinite(b).all() and np.isfinite(s).all() and np.isfinite(sig).all() and np.abs(s).max() < 0.5):
+        return _not_estimable("the six-position fit did not converge (the positions do not pin the model)", n_pos)
     return AccelCalibration(True, b, s, sig[:3], sig[3:], n_pos, residual_m_s2=float(np.sqrt(np.mean(r**2))))

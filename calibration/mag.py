@@ -21,12 +21,17 @@ definite, and the calibrated field has constant norm F. The fits:
 Quality: ``residual_pct = 100 std(|c|) / mean(|c|)`` of the calibrated norms.
 
 Coverage: how much of the sphere of field directions the data spans,
-``spread = 3 lambda_min(cov(m)) / F^2`` (1 for samples spread evenly over the
-whole sphere; the variance along the thinnest direction of the data, which
-needs no fitted centre) and the fraction of 100 equal-area direction cells
-(Fibonacci sphere) that hold a sample. Coverage is ``good`` when spread >=
-``GOOD_SPREAD`` (0.15: the data reach about +-35 deg from the plane of their
-widest spread at a 60 deg dip). Vehicle-like data (yaw 0-360, tilt +-10 deg)
+``spread = 3 lambda_min(cov(m)) / median(|m|)^2`` (about 1 for samples spread
+evenly over the whole sphere: the variance along the thinnest direction of
+the data, which needs no fitted centre, against the field's size) and the
+share of 100 equal-area direction cells (Fibonacci sphere) that hold a
+sample. Coverage is ``good`` when spread >= ``GOOD_SPREAD`` (0.15: the data
+reach about +-35 deg from the plane of their widest spread at a 60 deg dip)
+and at least ``GOOD_CELLS`` cells are hit (a few static orientations span the
+sphere's volume but not its directions).
+
+Gross spikes (a raw norm more than half the median norm away from it) are
+dropped before fitting, with a note. Vehicle-like data (yaw 0-360, tilt +-10 deg)
 has a spread near 0.01: a full fit can then reach 1 % residual with the hard
 iron along the thin direction wrong by tens of uT.
 
@@ -39,17 +44,20 @@ sigma, so nothing downstream takes it as measured.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from ahrsref.errors import InputError
+from ahrsref.errors import AhrsrefWarning, InputError
 
 #: Coverage ``spread`` at and above which the full sphere of fits is trusted.
 GOOD_SPREAD = 0.15
-#: Below this spread the samples barely turn at all: no fit is possible.
-MIN_SPREAD = 1e-3
+#: Direction cells (of 100) good coverage needs as well.
+GOOD_CELLS = 25
+#: Largest soft-iron axis ratio taken as physical (beyond it a fit has diverged).
+MAX_SOFT_RATIO = 3.0
 #: Fewest samples a fit takes.
 MIN_SAMPLES = 50
 #: ``auto`` takes the next more general fit only if it lowers the residual below
@@ -129,7 +137,9 @@ def coverage(m: np.ndarray) -> tuple[float, float, np.ndarray]:
     centred = m - m.mean(axis=0)
     cov = centred.T @ centred / m.shape[0]
     w, v = np.linalg.eigh(cov)
-    scale = float(np.mean(np.linalg.norm(centred, axis=1) ** 2))  # ~F^2 for a full sphere
+    # against the field's own size (the raw norm: about F, or more with a large hard iron),
+    # not the data's spread, so that noise on a short arc does not look like a sphere
+    scale = float(np.median(np.linalg.norm(m, axis=1))) ** 2
     spread = float(3.0 * w[0] / scale) if scale > 0 else 0.0
     # direction cells about a sphere fit's centre
     h, _ = _sphere_fit(m)
@@ -189,37 +199,64 @@ def _refine(m: np.ndarray, h: np.ndarray, mat: np.ndarray, kind: str,
     """Gauss-Newton on r = |M (m - h)| - 1; returns (h, M, covariance of h [per unit noise])."""
     if kind == "full":
         basis = [np.zeros((3, 3)) for _ in range(6)]
-        for i, (r, c) in enumerate(((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))):
-            basis[i][r, c] = basis[i][c, r] = 1.0
+        for i, (ri, ci) in enumerate(((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))):
+            basis[i][ri, ci] = basis[i][ci, ri] = 1.0
     elif kind == "diag":
         basis = [np.diag(e) for e in np.eye(3)]
     else:  # sphere: M = I / F
         basis = [np.eye(3)]
     coef = np.array([np.sum(mat * e) / np.sum(e * e) for e in basis])
-    cov_h = np.eye(3)
-    for _ in range(iterations):
-        mat = sum(c * e for c, e in zip(coef, basis, strict=True))
+    stack = np.stack(basis)
+
+    def residual(h: np.ndarray, coef: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        mat = np.tensordot(coef, stack, axes=1)
         d = m - h
         y = d @ mat.T
         ny = np.linalg.norm(y, axis=1)
         u = y / ny[:, None]
-        r = ny - 1.0
-        j_h = -(u @ mat)
-        j_m = np.column_stack([np.einsum("ni,ij,nj->n", u, e, d) for e in basis])
-        jac = np.hstack([j_h, j_m])
+        jac = np.hstack([-(u @ mat), np.column_stack([np.einsum("ni,ij,nj->n", u, e, d) for e in basis])])
+        return ny - 1.0, jac
+
+    lam = 1e-3
+    r, jac = residual(h, coef)
+    cost = float(r @ r)
+    for _ in range(iterations):  # Levenberg-Marquardt: a singular or diverging step is damped
         jtj = jac.T @ jac
-        step = np.linalg.solve(jtj, -jac.T @ r)
-        h = h + step[:3]
-        coef = coef + step[3:]
-        cov_h = np.linalg.inv(jtj)[:3, :3]
-        if np.abs(step).max() < 1e-10:
+        try:
+            step = np.linalg.solve(jtj + lam * np.diag(np.diag(jtj) + 1e-12), -jac.T @ r)
+        except np.linalg.LinAlgError:
             break
-    mat = sum(c * e for c, e in zip(coef, basis, strict=True))
+        r_new, jac_new = residual(h + step[:3], coef + step[3:])
+        new = float(r_new @ r_new)
+        if np.isfinite(new) and new <= cost:
+            h, coef, r, jac, cost = h + step[:3], coef + step[3:], r_new, jac_new, new
+            lam = max(lam / 10, 1e-9)
+            if np.abs(step).max() < 1e-10:
+                break
+        else:
+            lam *= 10
+            if lam > 1e6:
+                break
+    mat = np.tensordot(coef, stack, axes=1)
+    jtj = jac.T @ jac
+    cov_h = np.linalg.pinv(jtj)[:3, :3]
     return h, mat, cov_h
+
+
+def _physical(h: np.ndarray, soft: np.ndarray, scale_ut: float) -> bool:
+    """A fit that has not diverged: finite, S positive definite and within a factor
+    MAX_SOFT_RATIO between its axes, |h| under five times the field's size."""
+    if not (np.isfinite(h).all() and np.isfinite(soft).all()):
+        return False
+    w = np.linalg.eigvalsh(0.5 * (soft + soft.T))
+    return bool(w.min() > 0 and w.max() / w.min() < MAX_SOFT_RATIO and np.linalg.norm(h) < 5.0 * scale_ut)
 
 
 def _finish(m: np.ndarray, h: np.ndarray, mat: np.ndarray, cov_h: np.ndarray, fit: str) -> MagCalibration:
     det = float(np.linalg.det(mat))
+    if not (np.isfinite(det) and det > 0 and _physical(h, mat / abs(det) ** (1 / 3), float(np.median(
+            np.linalg.norm(m, axis=1))))):
+        raise InputError(f"the {fit} fit did not converge to a physical calibration on these samples")
     soft = mat / det ** (1.0 / 3.0)
     c = (m - h) @ soft.T
     norms = np.linalg.norm(c, axis=1)
@@ -232,18 +269,20 @@ def _finish(m: np.ndarray, h: np.ndarray, mat: np.ndarray, cov_h: np.ndarray, fi
                           spread=0.0, cells_pct=0.0, hard_iron_sigma_ut=sig, samples=m.shape[0])
 
 
-def fit_ellipsoid(m: np.ndarray, kind: str) -> MagCalibration:
+def fit_ellipsoid(m: np.ndarray, kind: str, source: str = "mag") -> MagCalibration:
     """One fit (sphere | diag | full) of raw samples (N, 3) [uT]."""
-    if kind == "sphere":
-        h, radius = _sphere_fit(m)
-        h, mat, cov_h = _refine(m, h, np.eye(3) / radius, "sphere")
-    else:
+    with np.errstate(all="ignore"):
         try:
-            h, mat = _algebraic(m, kind)
-        except (InputError, np.linalg.LinAlgError):
-            raise InputError(f"the {kind} fit is not an ellipsoid on these samples (too little rotation)") from None
-        h, mat, cov_h = _refine(m, h, mat, kind)
-    return _finish(m, h, mat, cov_h, kind)
+            if kind == "sphere":
+                h, radius = _sphere_fit(m)
+                h, mat, cov_h = _refine(m, h, np.eye(3) / radius, "sphere")
+            else:
+                h, mat = _algebraic(m, kind)
+                h, mat, cov_h = _refine(m, h, mat, kind)
+            return _finish(m, h, mat, cov_h, kind)
+        except (InputError, np.linalg.LinAlgError, ValueError):
+            raise InputError(f"{source}: the {kind} fit does not give a physical calibration on these samples "
+                             "(too little rotation or too much noise)") from None
 
 
 def fit_plane(m: np.ndarray, axis: np.ndarray, prior_ut: float = 0.0) -> MagCalibration:
@@ -259,7 +298,7 @@ def fit_plane(m: np.ndarray, axis: np.ndarray, prior_ut: float = 0.0) -> MagCali
     c = m - h
     norms = np.linalg.norm(c, axis=1)
     # covariance of alpha from the linear fit, mapped to the body axes; the prior's along the axis
-    cov_x = np.linalg.inv(a.T @ a) * float(np.var(lhs - a @ x))
+    cov_x = np.linalg.pinv(a.T @ a) * float(np.var(lhs - a @ x))
     cov_h = basis @ cov_x[:2, :2] @ basis.T + UNOBSERVED_SIGMA_UT**2 * np.outer(axis, axis)
     return MagCalibration(hard_iron_ut=h, soft_iron=np.eye(3), field_norm_ut=float(norms.mean()),
                           residual_pct=_norm_residual_pct(c), raw_residual_pct=_norm_residual_pct(m), fit="plane",
@@ -292,13 +331,22 @@ def fit_plane_ellipse(m: np.ndarray, axis: np.ndarray, prior_ut: float = 0.0,
         j_s = np.column_stack([g[:, 0] * d[:, 0], g[:, 1] * d[:, 1], g[:, 0] * d[:, 1] + g[:, 1] * d[:, 0]])
         jac = np.hstack([j_a, j_s, -np.ones((m.shape[0], 1))])
         jtj = jac.T @ jac
-        step = np.linalg.solve(jtj, -jac.T @ r)
+        step = np.linalg.lstsq(jtj, -jac.T @ r, rcond=None)[0]
         a, s2, f = a + step[:2], s2 + step[2:5], f + step[5]
-        cov = np.linalg.inv(jtj) * float(np.var(r))
-        if np.abs(step).max() < 1e-9:
+        cov = np.linalg.pinv(jtj) * float(np.var(r))
+        if not np.isfinite(step).all() or np.abs(step).max() < 1e-9:
             break
+    s_mat = np.array([[s2[0], s2[2]], [s2[2], s2[1]]])
+    det2 = float(np.linalg.det(s_mat))
+    if not (np.isfinite(det2) and det2 > 0 and np.isfinite(a).all()):
+        return start
+    # with the field's vertical part nearly constant, only the shape of S2 is seen:
+    # its scale is fixed at det 1 (the horizontal field keeps its size)
+    s_mat = s_mat / math.sqrt(det2)
     h = prior_ut * axis + basis @ a
-    soft = np.outer(axis, axis) + basis @ np.array([[s2[0], s2[2]], [s2[2], s2[1]]]) @ basis.T
+    soft = np.outer(axis, axis) + basis @ s_mat @ basis.T
+    if not _physical(h, soft, float(np.median(np.linalg.norm(m, axis=1)))):
+        return start
     cov_h = basis @ cov[:2, :2] @ basis.T + UNOBSERVED_SIGMA_UT**2 * np.outer(axis, axis)
     c = (m - h) @ soft.T
     return MagCalibration(hard_iron_ut=h, soft_iron=soft, field_norm_ut=float(np.linalg.norm(c, axis=1).mean()),
@@ -324,23 +372,46 @@ def calibrate_mag(raw: np.ndarray, fit: str = "auto", source: str = "mag") -> Ma
                          "(expected numbers in uT)")
     if m.shape[0] < MIN_SAMPLES:
         raise InputError(f"{source}: {m.shape[0]} samples, a calibration needs at least {MIN_SAMPLES}")
-    spread, cells, thin = coverage(m)
+    norms = np.linalg.norm(m, axis=1)
+    med = float(np.median(norms))
+    spikes = np.abs(norms - med) > 0.5 * med
+    pre_notes: list[str] = []
+    if spikes.any():
+        if spikes.mean() > 0.05:
+            raise InputError(f"{source}: {int(spikes.sum())} of {m.shape[0]} samples have a norm more than half "
+                             f"the median ({med:.1f} uT) away from it (expected a field of steady strength, in uT)")
+        worst = int(np.argmax(np.abs(norms - med)))
+        pre_notes.append(f"{int(spikes.sum())} spike samples dropped (norm more than half the median {med:.1f} uT "
+                         f"away from it; the worst, sample {worst}, has {norms[worst]:.1f} uT)")
+        warnings.warn(f"{source}: {pre_notes[-1]}", AhrsrefWarning, stacklevel=2)
+        m = m[~spikes]
+        if m.shape[0] < MIN_SAMPLES:
+            raise InputError(f"{source}: {m.shape[0]} samples left, a calibration needs at least {MIN_SAMPLES}")
+    with np.errstate(all="ignore"):
+        spread, cells, thin = coverage(m)
     centred = m - m.mean(axis=0)
     widest = float(np.linalg.eigvalsh(centred.T @ centred / m.shape[0])[-1])
     scale = float(np.mean(np.sum(centred**2, axis=1)))
     if scale <= 0 or widest < (0.05 * np.linalg.norm(m.mean(axis=0))) ** 2:
         raise InputError(f"{source}: the field points the same way in every sample (spread "
                          f"{math.sqrt(max(widest, 0.0)):.2f} uT); rotate the sensor to calibrate")
-    notes: list[str] = []
-    if spread < GOOD_SPREAD:
+    notes: list[str] = list(pre_notes)
+    good = spread >= GOOD_SPREAD and cells >= GOOD_CELLS
+    if not good:
         in_plane = float(3.0 * np.linalg.eigvalsh(centred.T @ centred / m.shape[0])[1] / scale)
         what = "hard iron"
-        if in_plane >= GOOD_SPREAD:  # a full turn in the plane: its 2 x 2 soft iron too
-            cal = fit_plane_ellipse(m, thin)
-            what = "hard and soft iron"
-        else:
-            cal = fit_plane(m, thin)
-        notes.append(f"coverage poor (spread {spread:.3f} < {GOOD_SPREAD}): {what} fitted across the data's "
+        with np.errstate(all="ignore"):
+            if in_plane >= GOOD_SPREAD:  # a full turn in the plane: its 2 x 2 soft iron too
+                cal = fit_plane_ellipse(m, thin)
+                what = "hard and soft iron" if cal.soft_iron is not None and not np.allclose(
+                    cal.soft_iron, np.eye(3)) else "hard iron"
+            else:
+                cal = fit_plane(m, thin)
+        if not np.isfinite(cal.hard_iron_ut).all():
+            raise InputError(f"{source}: the field samples do not turn enough for any fit")
+        why = f"spread {spread:.3f} < {GOOD_SPREAD}" if spread < GOOD_SPREAD else \
+            f"{cells:.0f} of 100 direction cells < {GOOD_CELLS}"
+        notes.append(f"coverage poor ({why}): {what} fitted across the data's "
                      f"plane only, hard iron fixed at 0 along {np.round(thin, 3).tolist()} "
                      f"(sigma {UNOBSERVED_SIGMA_UT:g} uT there); the in-plane hard iron is an effective one that "
                      "absorbs the soft iron's coupling of the field along that direction: right for heading near "
@@ -348,19 +419,20 @@ def calibrate_mag(raw: np.ndarray, fit: str = "auto", source: str = "mag") -> Ma
         if fit != "auto":
             notes.append(f"the {fit} fit asked for was not used: the data cannot support it")
     elif fit != "auto":
-        cal = fit_ellipsoid(m, fit)
+        cal = fit_ellipsoid(m, fit, source)
         notes.append(f"{fit} fit as asked")
     else:
-        cal = fit_ellipsoid(m, "sphere")
+        cal = fit_ellipsoid(m, "sphere", source)
         for kind in ("diag", "full"):
             try:
-                cand = fit_ellipsoid(m, kind)
+                cand = fit_ellipsoid(m, kind, source)
             except InputError:
+                notes.append(f"the {kind} fit did not converge to a physical calibration: not used")
                 continue
             if cand.residual_pct < AUTO_GAIN * cal.residual_pct:
                 cal = cand
         notes.append(f"auto chose {cal.fit} (each step up must lower the residual below {AUTO_GAIN:g} x)")
     cal.spread, cal.cells_pct, cal.notes = spread, cells, notes
     cal.raw_residual_pct = _norm_residual_pct(m)
-    cal.coverage = "good" if spread >= GOOD_SPREAD else "poor"
+    cal.coverage = "good" if good else "poor"
     return cal

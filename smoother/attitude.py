@@ -497,7 +497,17 @@ def gauss_newton(graph: Any, values: Any, max_iterations: int, relative_error_to
     its = 0
     while its < max_iterations:
         its += 1
-        delta = graph.linearize(values).optimize(ordering)
+        lin = graph.linearize(values)
+        try:
+            delta = lin.optimize(ordering)
+        except RuntimeError:  # indeterminate (a direction only robust-down-weighted factors touch): damp it
+            for key in values.keys():
+                n = 3 if gtsam.Symbol(key).chr() in (ord("x"), ord("b"), ord("h")) else 2  # Rot3, biases, hard iron
+                lin.add(gtsam.JacobianFactor(key, np.eye(n), np.zeros(n), gtsam.noiseModel.Isotropic.Sigma(n, 1.0)))
+            try:
+                delta = lin.optimize(ordering)
+            except RuntimeError:
+                break
         for _ in range(8):
             trial = values.retract(delta)
             new = float(graph.error(trial))

@@ -194,3 +194,65 @@ def test_nan_field_samples(tmp_path: Path, capsys):
     assert "NaN" in capsys.readouterr().err
     with pytest.raises(InputError, match="not finite"):
         calibrate_mag(np.full((100, 3), np.nan))
+
+
+@pytest.mark.parametrize(("args", "match"), [
+    (["--plots", "{keep}"], "holds files calibrate did not write (important.txt)"),
+    (["--plots", "{run}"], "is inside --plots"),
+    (["--out", "{run}/meta.json"], "would overwrite a table of the run"),
+    (["--out", "{run}"], "expected a .json file path"),
+    (["--out", "{file}/c.json"], "is a file, expected a folder"),
+    (["--plots", "{file}"], "exists and is not a folder"),
+])
+def test_output_paths_that_would_destroy_data_are_refused(tmp_path: Path, capsys, args: list[str], match: str):
+    run_dir = write_run(simulate("tumble", seed=2).run, tmp_path / "run")
+    (tmp_path / "keep").mkdir()
+    (tmp_path / "keep" / "important.txt").write_text("x")
+    (tmp_path / "afile").write_text("x")
+    before = sorted(p.name for p in run_dir.iterdir())
+    fmt = {"keep": str(tmp_path / "keep"), "run": str(run_dir), "file": str(tmp_path / "afile")}
+    assert main(["--quiet", "calibrate", str(run_dir), *[a.format(**fmt) for a in args]]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and match in err, err
+    assert (tmp_path / "keep" / "important.txt").read_text() == "x"
+    assert sorted(p.name for p in run_dir.iterdir()) == before  # nothing written, nothing removed
+    assert not [p for p in tmp_path.rglob(".*") if p.name not in (".", "..")]  # no temporary files left
+
+
+def test_spikes_are_dropped_and_diverged_fits_never_reported():
+    run = simulate("tumble", seed=3).run
+    raw = _raw(run).copy()
+    raw[[100, 5000, 9000], 0] = 1e4  # three wild samples
+    with pytest.warns(Warning, match="3 spike samples dropped"):
+        cal = calibrate_mag(raw)
+    assert cal.fit == "full" and np.abs(cal.hard_iron_ut - np.array([12.0, -7.0, 4.0])).max() < 0.5
+    # a noisy 30 deg arc must not pass as coverage of the sphere, nor give a wild hard iron
+    rng = np.random.default_rng(0)
+    yaw = np.radians(np.linspace(0.0, 30.0, 6000))
+    arc = np.column_stack([25 * np.cos(yaw), 25 * np.sin(yaw), np.full(yaw.size, 43.3)]) + np.array([12.0, -7.0, 4.0])
+    arc += rng.normal(scale=1.0, size=arc.shape)
+    c = calibrate_mag(arc)
+    assert c.coverage == "poor" and np.isfinite(c.hard_iron_ut).all() and np.linalg.norm(c.hard_iron_ut) < 100
+
+
+def test_plane_soft_iron_keeps_the_horizontal_field_size():
+    """Level yaw-only turns: the plane fit's soft iron has det 1 (its scale is not seen)."""
+    run = simulate("static", seed=3, duration_s=600.0).run
+    cal = calibrate_mag(_raw(run))
+    assert cal.fit == "plane" and abs(np.linalg.det(cal.soft_iron) - 1.0) < 1e-6
+
+
+def test_json_has_no_nan(tmp_path: Path):
+    """A run without rest: no dip (null in the JSON, which has no NaN), no gyro bias key."""
+    sim = simulate("tumble", seed=5).run
+    cut = (sim.imu["t"] > 11.0) & (sim.imu["t"] < 109.0)
+    sim.imu = sim.imu[cut].reset_index(drop=True)
+    sim.mag = sim.mag[(sim.mag["t"] > 11.0) & (sim.mag["t"] < 109.0)].reset_index(drop=True)
+    sim.attitude = {}
+    sim.aiding = {}
+    run_dir = write_run(sim, tmp_path / "run")
+    assert main(["--quiet", "calibrate", str(run_dir)]) == 0
+    text = (run_dir / "calibration.json").read_text()
+    assert "NaN" not in text and "Infinity" not in text
+    cal = json.loads(text)
+    assert cal["mag"]["dip_deg"] is None and "gyro_bias_rad_s" not in cal and cal["gyro"]["estimable"] is False
