@@ -304,16 +304,19 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
 def _parse_spec(text: str) -> tuple[float, float]:
     """``roll_pitch=1,heading=3`` -> (1.0, 3.0)."""
+    import math
+
     out = {"roll_pitch": 1.0, "heading": 3.0}
     for part in filter(None, (p.strip() for p in text.split(","))):
         key, _, val = part.partition("=")
+        key = key.strip()
         if key not in out:
             raise InputError(f"--spec {text!r}: unknown limit {key!r} (expected roll_pitch=DEG,heading=DEG)")
         try:
             value = float(val)
         except ValueError:
             raise InputError(f"--spec {text!r}: {key} = {val!r}, expected a number of degrees") from None
-        if not value > 0:
+        if not (math.isfinite(value) and value > 0):
             raise InputError(f"--spec {text!r}: {key} = {val!r}, expected a positive number of degrees")
         out[key] = value
     return out["roll_pitch"], out["heading"]
@@ -330,21 +333,37 @@ def _parse_align(text: str | None) -> set[str]:
 def _score_runs(runs: list[str], estimate: str, reference: str, align: str | None, spec: str,
                 out: Path) -> tuple[list[Any], list[Path]]:
     from ahrsref.datasets.run import read_run
-    from ahrsref.eval.report import write_outputs, write_summary
+    from ahrsref.eval.report import check_out_dir, write_outputs, write_summary
     from ahrsref.eval.score import score
 
     what = _parse_align(align)
     rp, hd = _parse_spec(spec)
+    o = out.resolve()
+    for r in runs:
+        rd = Path(r).resolve()
+        if o == rd or rd in o.parents:
+            raise InputError(f"--out {out}: inside the run folder {r} (expected a folder of its own)")
+    names = [Path(r).resolve().name for r in runs]
+    if len(runs) > 1 and len(set(names)) != len(names):
+        dup = sorted({n for n in names if names.count(n) > 1})[0]
+        which = ", ".join(r for r, n in zip(runs, names, strict=True) if n == dup)
+        raise InputError(f"score: runs share the folder name {dup!r} ({which}); their outputs would collide "
+                         "under --out")
+    dirs = [out] if len(runs) == 1 else [out / n for n in names]
+    zips = [f"{estimate}_vs_{reference}.zip"]
+    for d in dirs:
+        check_out_dir(d, zips)
+    if len(runs) > 1:
+        check_out_dir(out, ["summary.csv", "summary.md"])
     loaded = [read_run(r) for r in runs]  # every run is read and checked before anything is written
     results = [score(run, estimate, reference, what, rp, hd) for run in loaded]
-    if len(results) == 1:
-        return results, write_outputs(results[0], out)
-    names = [Path(r).name for r in runs]
-    if len(set(names)) != len(names):
-        raise InputError("score: two runs share a folder name; their outputs would collide under --out")
+    for res, r in zip(results, runs, strict=True):
+        res.details["folder"] = str(r)
     files = []
-    for name, res in zip(names, results, strict=True):
-        files += write_outputs(res, out / name)
+    for d, res in zip(dirs, results, strict=True):
+        files += write_outputs(res, d)
+    if len(results) == 1:
+        return results, files
     return results, files + write_summary(results, out)
 
 
@@ -358,6 +377,74 @@ def cmd_score(args: argparse.Namespace) -> int:
     if len(results) > 1:
         print(summary_text(results))
     print(f"score: wrote {out}", file=sys.stderr)
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from ahrsref.datasets.run import check_name, read_run, write_attitude
+    from ahrsref.filters.ekf import load_params, replay
+    from ahrsref.smoother.calibration_input import load_calibration
+
+    run_dir = Path(args.run)
+    name = check_name(args.name, "attitude")
+    params = load_params(args.params)
+    run = read_run(run_dir)
+    cal_path = Path(args.calibration) if args.calibration else run_dir / "calibration.json"
+    cal = load_calibration(cal_path) if (args.calibration or cal_path.is_file()) else None
+    res = replay(run, params, cal)
+    out = write_attitude(run_dir, name, res.table())
+    b = np.degrees(res.gyro_bias_rad_s[-1]) * 3600
+    print(f"replay: EKF over {res.t_s.size} samples; final gyro bias ({b[0]:.1f}, {b[1]:.1f}, {b[2]:.1f}) deg/h; "
+          f"calibration: {cal_path if cal is not None else 'none'}\nreplay: wrote {out}", file=sys.stderr)
+    return 0
+
+
+def cmd_tune(args: argparse.Namespace) -> int:
+    import json
+
+    import pandas as pd
+
+    from ahrsref.datasets.run import read_attitude, read_meta
+    from ahrsref.eval.plots import tune_plot
+    from ahrsref.filters.tune import build_tasks, load_grid, summarise, sweep
+
+    grid = load_grid(args.grid)
+    reference = args.reference or grid.reference or "smoothed"
+    for r in args.runs:  # every run and its reference checked before any work is sent out
+        read_meta(Path(r))
+        read_attitude(Path(r), reference)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out}: exists and is not a folder")
+    tasks = build_tasks(args.runs, grid, reference)
+    rows, ran = sweep(tasks, out, scheduler=args.scheduler, resume=args.resume, workers=args.workers)
+    if len(rows) != len(tasks):
+        raise AhrsrefError(f"tune: {len(tasks) - len(rows)} of {len(tasks)} tasks gave no result")
+    df = pd.DataFrame(rows).sort_values(["run_dir", "point"]).reset_index(drop=True)
+    df.to_parquet(out / "results.parquet", index=False)
+    df.to_csv(out / "results.csv", index=False)
+    summary = summarise(rows, grid.names)
+    summary.update({"reference": reference, "objective": grid.objective, "ran_now": ran,
+                    "resumed": len(tasks) - ran})
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float) + "\n", encoding="utf-8")
+    ranked = list(summary["importance"]) or grid.names
+    tune_plot(df, ranked, out / "score_vs_params.png")
+    bm, bw = summary["best_mean"], summary["best_worst_case"]
+    lines = ["# ahrsref tune", "",
+             f"{summary['tasks']} tasks: {summary['points']} points x {summary['runs']} runs, against "
+             f"`{reference}`; objective `{grid.objective}` (lower is better).", "",
+             f"- best mean score {bm['mean_score']:.4f} (worst run {bm['worst_score']:.4f}): {bm['params']}",
+             f"- best worst case {bw['worst_score']:.4f} (mean {bw['mean_score']:.4f}): {bw['params']}",
+             f"- parameter importance (std of the mean score over its values): {summary['importance']}", "",
+             "![score](score_vs_params.png)", "",
+             "Rows: `results.parquet` / `results.csv` (one per run and point: parameters, metrics, score)."]
+    (out / "report.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
+    print(f"tune: {len(tasks)} tasks ({ran} run now, {len(tasks) - ran} from earlier results)")
+    print(f"tune: best mean score {bm['mean_score']:.4f} at {bm['params']}")
+    print(f"tune: best worst case {bw['worst_score']:.4f} at {bw['params']}")
+    print(f"tune: wrote {out}", file=sys.stderr)
     return 0
 
 
@@ -491,6 +578,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plots", default=None, help="folder for the plots (default: OUT's folder/<stem>_plots)")
     p.set_defaults(func=cmd_calibrate)
 
+    p = sub.add_parser("replay", parents=[common], help="replay the seed paper's EKF on a run's raw data")
+    p.add_argument("run", help="run folder")
+    p.add_argument("--params", default=None, help="EKF parameters (TOML; fields of EkfParams)")
+    p.add_argument("--name", default="replay", help="attitude table to write (default replay)")
+    p.add_argument("--calibration", default=None,
+                   help="calibration JSON (default RUN/calibration.json when it exists)")
+    p.set_defaults(func=cmd_replay)
+
     p = sub.add_parser("score", parents=[common], help="score an attitude table against a reference")
     p.add_argument("runs", nargs="+", metavar="RUN", help="run folder(s); several give a summary table too")
     p.add_argument("--estimate", required=True, help="attitude table to score (e.g. ekf)")
@@ -499,6 +594,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--spec", default="roll_pitch=1,heading=3", help="limits in deg (default roll_pitch=1,heading=3)")
     p.add_argument("--out", required=True, help="folder for metrics.json, the report, plots, recording and zip")
     p.set_defaults(func=cmd_score)
+
+    p = sub.add_parser("tune", parents=[common], help="sweep EKF parameters over runs on Dask")
+    p.add_argument("runs", nargs="+", metavar="RUN", help="run folder(s)")
+    p.add_argument("--grid", required=True, help="grid file (TOML; see the README)")
+    p.add_argument("--reference", default=None, help="attitude table to score against (default: the grid's, "
+                                                     "else smoothed)")
+    p.add_argument("--out", required=True, help="folder for results.parquet/csv, summary.json and the report")
+    p.add_argument("--scheduler", default=None, help="Dask scheduler address (tcp://HOST:PORT) or scheduler file; "
+                                                     "default: a local cluster")
+    p.add_argument("--workers", type=int, default=None, help="local cluster size (default: the CPU count)")
+    p.add_argument("--resume", action="store_true", help="go on with the results already in --out")
+    p.set_defaults(func=cmd_tune)
 
     p = sub.add_parser("info", parents=[common], help="check a run folder and summarise it")
     p.add_argument("run", help="run folder")

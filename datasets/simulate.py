@@ -46,10 +46,9 @@ a figure: gyro drift 100 deg/h, accelerometer bias 1 mg, 100 Hz):
 
 Also written: ``aiding/speed`` (10 Hz, speed + noise), ``aiding/depth`` (10 Hz,
 fms and mission only), ``attitude/truth`` with the true gyro bias as extra
-columns ``bias_gx, bias_gy, bias_gz`` [rad/s], and ``attitude/ekf``: until the
-EKF replay exists (filters/), a degraded truth ``q_ekf = q_err * q_truth`` whose
-nav-frame error has slowly varying roll/pitch of about 0.3 deg RMS and heading
-of about 1.5 deg RMS (within the 1 / 3 deg spec).
+columns ``bias_gx, bias_gy, bias_gz`` [rad/s], and ``attitude/ekf``: the seed
+paper's EKF (`ahrsref.filters.ekf`) replayed on the simulated data with its
+default parameters and the true magnetometer calibration.
 
 Deterministic for a seed.
 """
@@ -74,7 +73,6 @@ from ahrsref.geometry import (
     EARTH_RATE_RAD_S,
     G0_M_S2,
     quat_from_euler_zyx,
-    quat_multiply,
     quat_to_matrix,
 )
 from ahrsref.progress import progress
@@ -498,8 +496,9 @@ def _ekf_error(t: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 
 
 def simulate(profile: str, seed: int = 0, duration_s: float | None = None,
-             condition: str = "I", sensor: SensorModel | None = None) -> Simulation:
-    """Simulate ``profile`` (one of `PROFILES`) with ``sensor`` and ``seed``."""
+             condition: str = "I", sensor: SensorModel | None = None, sample_ekf: bool = True) -> Simulation:
+    """Simulate ``profile`` (one of `PROFILES`) with ``sensor`` and ``seed``; with
+    ``sample_ekf`` the run's ``attitude/ekf`` is the EKF replayed on its data."""
     sensor = sensor or SensorModel()
     rng = np.random.default_rng(seed)
     prof = make_profile(profile, duration_s, rng, condition)
@@ -564,11 +563,9 @@ def simulate(profile: str, seed: int = 0, duration_s: float | None = None,
     truth = pd.DataFrame({"t": t_all, "qw": q[:, 0], "qx": q[:, 1], "qy": q[:, 2], "qz": q[:, 3],
                           "bias_gx": arr["bias"][:, 0], "bias_gy": arr["bias"][:, 1],
                           "bias_gz": arr["bias"][:, 2]})
-    err = _ekf_error(t_all, rng)
-    q_ekf = quat_multiply(quat_from_euler_zyx(err[:, 0], err[:, 1], err[:, 2]), q)
-    q_ekf = np.where(q_ekf[:, :1] < 0, -q_ekf, q_ekf)
-    ekf = pd.DataFrame({"t": t_all, "qw": q_ekf[:, 0], "qx": q_ekf[:, 1], "qy": q_ekf[:, 2],
-                        "qz": q_ekf[:, 3]})
+    # the draws of the old degraded-truth placeholder are kept, so a seed gives the
+    # same aiding noise as before the EKF replay replaced it
+    _ekf_error(t_all, rng)
 
     step = max(1, round(fs / sensor.aiding_rate_hz))
     ia = np.arange(0, n, step)
@@ -603,11 +600,17 @@ def simulate(profile: str, seed: int = 0, duration_s: float | None = None,
             "accel_bias_m_s2": b_a.tolist(),
             "hard_iron_uT": h_hard.tolist(),
             "soft_iron": np.linalg.inv(a_soft).tolist(),
-            "ekf": "degraded truth (placeholder until the EKF replay of filters/ exists): "
-                   "nav-frame error with roll/pitch 0.3 deg RMS, heading 1.5 deg RMS",
+            "ekf": "ahrsref.filters.ekf replayed on these data with its default parameters and the "
+                   "true magnetometer calibration (the onboard filter is taken as calibrated)",
         },
     }
-    run = Run(imu=imu, meta=meta, mag=mag_df, attitude={"truth": truth, "ekf": ekf}, aiding=aiding)
+    run = Run(imu=imu, meta=meta, mag=mag_df, attitude={"truth": truth}, aiding=aiding)
+    if sample_ekf:
+        from ahrsref.filters.ekf import replay
+
+        truth_cal = meta["simulation"]
+        cal = {"mag": {"hard_iron_uT": truth_cal["hard_iron_uT"], "soft_iron": truth_cal["soft_iron"]}}
+        run.attitude["ekf"] = replay(run, calibration=cal).table()
     return Simulation(run=run, omega_b_rad_s=arr["omega"], earth_rate_b_rad_s=arr["wie"],
                       gyro_bias_rad_s=arr["bias"], accel_bias_m_s2=b_a, f_b_m_s2=arr["f"],
                       v_n_m_s=arr["v"], sensor=sensor)

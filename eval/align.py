@@ -89,13 +89,17 @@ RATE_BASELINE_S = 0.2
 
 
 def time_offset(t_est: np.ndarray, q_est: np.ndarray, t_ref: np.ndarray, q_ref: np.ndarray,
-                max_offset_s: float = MAX_OFFSET_S) -> float:
-    """Time offset [s] (> 0: the estimate lags) from the rate magnitudes."""
+                max_offset_s: float = MAX_OFFSET_S, notes: list[str] | None = None) -> float:
+    """Time offset [s] (> 0: the estimate lags) from the rate magnitudes; 0, with a
+    note, when the data cannot show one (too short, or no rotation)."""
+    notes = notes if notes is not None else []
     ok_e, ok_r = np.isfinite(q_est).all(axis=1), np.isfinite(q_ref).all(axis=1)
     te, qe, tr, qr = t_est[ok_e], q_est[ok_e], t_ref[ok_r], q_ref[ok_r]
     dt = float(min(np.median(np.diff(te)), np.median(np.diff(tr))))
     t0, t1 = max(te[0], tr[0]), min(te[-1], tr[-1])
     if t1 - t0 < 4 * max_offset_s:
+        notes.append(f"time offset not estimated: {max(t1 - t0, 0.0):.1f} s in common, it needs "
+                     f"{4 * max_offset_s:g} s")
         return 0.0
     grid = np.arange(t0, t1, dt)
     we = np.interp(grid, te, np.linalg.norm(body_rates(te, qe, RATE_BASELINE_S), axis=1))
@@ -106,7 +110,15 @@ def time_offset(t_est: np.ndarray, q_est: np.ndarray, t_ref: np.ndarray, q_ref: 
     core = slice(lags, n - lags)
     # |w_est|(t) = |w_ref|(t - tau): correlate est at k with ref at k - lag
     c = np.array([float(np.dot(we[core], wr[lags - k:n - lags - k])) for k in range(-lags, lags + 1)])
+    scale = float(np.linalg.norm(we[core]) * np.linalg.norm(wr))
+    if not np.isfinite(c).all() or scale <= 0 or c.max() <= 1e-3 * scale:
+        notes.append("time offset not estimated: the rates of the two series do not correlate "
+                     "(no rotation to line up)")
+        return 0.0
     i = int(np.argmax(c))
+    if i in (0, c.size - 1):
+        notes.append(f"time offset not estimated: the best match lies at the search bound +-{max_offset_s:g} s")
+        return 0.0
     # below one sample: the vertex of a least-squares parabola through the peak's
     # top (a parabola through only three samples of a broad peak was off by up to
     # half a sample)
@@ -157,7 +169,7 @@ def align(t_est: np.ndarray, q_est: np.ndarray, t_ref: np.ndarray, q_ref: np.nda
     """Estimate the alignments in ``what`` (subset of {time, mount, heading})."""
     out = Alignment()
     if "time" in what:
-        out.time_offset_s = time_offset(t_est, q_est, t_ref, q_ref)
+        out.time_offset_s = time_offset(t_est, q_est, t_ref, q_ref, notes=out.notes)
     # the reference at the estimate's times, shifted by the offset
     q_r = quat_interp(t_ref, q_ref, t_est - out.time_offset_s)
     ok = np.isfinite(q_r).all(axis=1) & np.isfinite(q_est).all(axis=1)
@@ -182,11 +194,12 @@ def align(t_est: np.ndarray, q_est: np.ndarray, t_ref: np.ndarray, q_ref: np.nda
                 out.notes.append("the body rates are too weak to give the mount yaw: "
                                  + ("it is put in the heading offset" if "heading" in what
                                     else "taken from the attitude residual"))
+            else:
+                out.notes.append("the body rates excite one axis only: mount roll and pitch from the attitudes, "
+                                 "mount yaw from the horizontal body rates")
             r_mount = quat_to_matrix(quat_from_euler_zyx(yaw, float(p0), float(r0)))
             if "heading" in what:
                 r_mount = _refine_tilt_and_heading(qe, qr, r_mount)
-            out.notes.append("the body rates excite one axis only: mount roll and pitch from the attitudes, "
-                             "mount yaw from the horizontal body rates")
         y, p, r = np.degrees(quat_to_euler_zyx(matrix_to_quat(r_mount)))
         out.mount_rpy_deg = (float(r), float(p), float(y))
     if "heading" in what:

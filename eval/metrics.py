@@ -76,7 +76,7 @@ def segments(t: np.ndarray, q_ref: np.ndarray, rest: np.ndarray | None = None) -
     w_b = body_rates(tt, qq)
     w_n = quat_rotate(qq, w_b)
     dt = float(np.median(np.diff(tt)))
-    k = max(1, round(1.0 / dt))
+    k = max(1, min(round(1.0 / dt), tt.size))
     kern = np.ones(k) / k
     rate = np.degrees(np.convolve(np.linalg.norm(w_b, axis=1), kern, mode="same"))
     yaw = np.degrees(np.abs(np.convolve(w_n[:, 2], kern, mode="same")))

@@ -141,7 +141,9 @@ def score_plots(res: Any, out_dir: Path) -> list[Path]:
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.6))
     for a, k, lim in zip(axes, names, limits, strict=True):
         e = res.errors_deg[k][m]
-        a.hist(e, bins=60)
+        lo, hi = float(e.min()), float(e.max())
+        pad = max(1e-6, 1e-3 * max(abs(lo), abs(hi)))  # a constant error still gets a finite bin
+        a.hist(e, bins=60, range=(lo - pad, hi + pad))
         for sgn in (-1, 1):
             a.axvline(sgn * lim, color="r", ls="--", lw=0.8)
         a.set_xlabel(f"{k} error [deg]")
@@ -167,3 +169,29 @@ def score_plots(res: Any, out_dir: Path) -> list[Path]:
     fig.savefig(paths[-1], dpi=100)
     plt.close(fig)
     return paths
+
+
+def tune_plot(df: Any, names: list[str], path: Path) -> Path:
+    """Mean score (over runs and the other parameters) against each of ``names``
+    (the most important first, at most two), one panel each."""
+    plt = _pyplot()
+    names = names[:2] or []
+    fig, axes = plt.subplots(1, max(1, len(names)), figsize=(5.5 * max(1, len(names)), 4), squeeze=False)
+    for a, n in zip(axes[0], names, strict=False):
+        g = df.groupby(f"param.{n}")["score"]
+        x = np.asarray(g.mean().index, dtype=float)
+        a.plot(x, g.mean().to_numpy(), "o-", label="mean over runs and other parameters")
+        a.plot(x, g.min().to_numpy(), "v--", label="best")
+        if x.min() > 0 and x.max() / x.min() > 20:
+            a.set_xscale("log")
+        a.set_xlabel(n)
+        a.set_ylabel("score (lower is better)")
+        a.grid(True, alpha=0.3)
+        a.legend(fontsize=8)
+    if not names:
+        axes[0][0].text(0.5, 0.5, "one point only", ha="center")
+    fig.suptitle("tuning: score against the most important parameters")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

@@ -43,6 +43,7 @@ def text_table(res: ScoreResult) -> str:
                f"heading {a.heading_offset_deg:+.3f} deg")
     out.append(f"spec (roll/pitch < {res.roll_pitch_limit_deg:g} deg, heading < {res.heading_limit_deg:g} deg "
                f"on every sample): {'PASS' if res.passed else 'FAIL'}")
+    out += [f"note: {n}" for n in res.alignment.notes + res.details.get("notes", [])]
     cert = res.details.get("reference_certifies")
     if cert is not None and not cert["certifies"]:
         sh = cert["share"]
@@ -75,6 +76,7 @@ def _markdown(res: ScoreResult, plots: list[Path], extra: list[str]) -> str:
               f"- mounting (roll, pitch, yaw) ({a.mount_rpy_deg[0]:+.3f}, {a.mount_rpy_deg[1]:+.3f}, "
               f"{a.mount_rpy_deg[2]:+.3f}) deg", f"- heading offset {a.heading_offset_deg:+.3f} deg"]
     lines += [f"- note: {n}" for n in a.notes]
+    lines += [f"- note: {n}" for n in d.get("notes", [])]
     lines += ["", "## Errors (whole run)", "", *table_md(res), "",
               "## By segment (rest: the IMU rest detector; turns: the reference yaw rate)", "",
               "| segment | samples | roll rms | pitch rms | heading rms | total rms |", "|---|---|---|---|---|---|"]
@@ -144,6 +146,22 @@ def _html(markdown: str, folders: list[Path]) -> str:
         "\n".join(body) + "</body></html>\n"
 
 
+OUTPUT_NAMES = ("metrics.json", "details.json", "report.md", "report.html", "recording.rrd",
+                "errors_time.png", "errors_hist.png", "attitude_time.png")
+
+
+def check_out_dir(out_dir: Path, res_names: list[str]) -> None:
+    """Refuse an output folder that is a file, has a file on its way, or where an output name is a folder."""
+    from ahrsref.errors import InputError
+
+    for a in (out_dir, *out_dir.parents):
+        if a.exists() and not a.is_dir():
+            raise InputError(f"--out {out_dir}: {a} is a file, expected a folder")
+    for name in (*OUTPUT_NAMES, *res_names):
+        if (out_dir / name).is_dir():
+            raise InputError(f"--out {out_dir}: {out_dir / name} is a folder, where score writes a file")
+
+
 def write_outputs(res: ScoreResult, out_dir: Path, extra_md: list[str] | None = None,
                   extra_files: dict[str, Path] | None = None) -> list[Path]:
     """Write every output of ``res`` into ``out_dir``; returns the files written.
@@ -188,6 +206,7 @@ def write_summary(results: list[ScoreResult], out_dir: Path) -> list[Path]:
 
     rows = summary_rows(results)
     df = pd.DataFrame(rows)
+    df.insert(1, "folder", [r.details.get("folder", "") for r in results])
     out_dir.mkdir(parents=True, exist_ok=True)
     csv = out_dir / "summary.csv"
     df.to_csv(csv, index=False)

@@ -27,13 +27,14 @@ the details.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from ahrsref.datasets.run import Run
-from ahrsref.errors import InputError
+from ahrsref.errors import AhrsrefWarning, InputError
 from ahrsref.eval import align as al
 from ahrsref.eval.metrics import AXES, all_stats, errors_deg, segments
 
@@ -144,22 +145,35 @@ def score(run: Run, estimate: str, reference: str, align: set[str] | None = None
                          f"({t_r[0]:.2f}-{t_r[-1]:.2f} s) do not overlap in time")
     # the reference may have NaN rows (lost tracking): drop them, but not across a gap
     ok_r = np.isfinite(q_r).all(axis=1)
-    alignment = al.align(t_e, q_e, t_r[ok_r], q_r[ok_r], what) if what else al.Alignment()
+    ok_e = np.isfinite(q_e).all(axis=1)
+    if ok_r.sum() < 2 or ok_e.sum() < 2:
+        which, n_ok = (reference, int(ok_r.sum())) if ok_r.sum() < 2 else (estimate, int(ok_e.sum()))
+        raise InputError(f"{run.name}: attitude/{which} has {n_ok} valid sample(s), scoring needs at least 2")
+    scored = _scored_mask(run, t_e)
+    fit = ok_e & scored  # the alignment is fitted where the score is taken
+    alignment = al.align(t_e[fit], q_e[fit], t_r[ok_r], q_r[ok_r], what) if what else al.Alignment()
     q_ref = al.apply(alignment, t_e, t_r[ok_r], q_r[ok_r])
     # no slerp across a reference gap (NaN rows or a time gap over 2 x its median step)
-    dt_r = float(np.median(np.diff(t_r))) if t_r.size > 1 else 0.0
+    dt_r = float(np.median(np.diff(t_r)))
     good_t = t_r[ok_r]
-    j = np.clip(np.searchsorted(good_t, t_e - alignment.time_offset_s), 1, max(good_t.size - 1, 1))
-    gap = (good_t[np.minimum(j, good_t.size - 1)] - good_t[j - 1]) > 2.0 * dt_r + 1e-9
+    tq = t_e - alignment.time_offset_s
+    j = np.clip(np.searchsorted(good_t, tq, side="right"), 1, good_t.size - 1)  # good_t[j-1] <= tq
+    on_sample = np.isclose(tq, good_t[j - 1], rtol=0.0, atol=1e-9)
+    gap = ((good_t[j] - good_t[j - 1]) > 2.0 * dt_r + 1e-9) & ~on_sample
     q_ref[gap] = np.nan
     sigma = None
     if sig_r is not None:
         sigma = np.column_stack([np.interp(t_e - alignment.time_offset_s, t_r, sig_r[:, i]) for i in range(3)])
     err = errors_deg(q_e, q_ref)
-    mask = np.isfinite(q_e).all(axis=1) & np.isfinite(q_ref).all(axis=1) & _scored_mask(run, t_e)
+    valid = ok_e & np.isfinite(q_ref).all(axis=1)
+    mask = valid & scored
     if mask.sum() == 0:
         raise InputError(f"{run.name}: no sample where both {estimate} and {reference} are valid "
                          "(and scored)")
+    if (~valid).any():
+        warnings.warn(f"{run.name}: {int((~valid).sum())} of {t_e.size} {estimate} samples not scored: "
+                      f"{int((~ok_e).sum())} invalid in {estimate}, the rest outside {reference} or in its gaps",
+                      AhrsrefWarning, stacklevel=2)
     res = ScoreResult(run_name=run.name, estimate=estimate, reference=reference, t_s=t_e, errors_deg=err,
                       mask=mask, alignment=alignment, stats=all_stats(err, mask),
                       roll_pitch_limit_deg=float(roll_pitch_limit_deg), heading_limit_deg=float(heading_limit_deg),
@@ -204,6 +218,15 @@ def _paper_sections(res: ScoreResult, rest: np.ndarray) -> None:
                         "diverging": bool(abs(slope * span_h) > lim / 3.0)}
     d["trend"] = trend
     d["heading_max_abs_vs_limit"] = {"max_abs_deg": s["heading"]["max_abs"], "limit_deg": res.heading_limit_deg}
+    from ahrsref.geometry import quat_to_euler_zyx
+
+    pitch_ref = np.degrees(np.abs(quat_to_euler_zyx(res.q_ref[mask])[:, 1]))
+    steep = int(np.sum(pitch_ref > 75.0))
+    d["notes"] = []
+    if steep:
+        d["notes"].append(f"{steep} scored samples have the reference pitched beyond 75 deg, where roll and "
+                          "heading as ZYX Euler angles are ill-conditioned: their errors (and the spec verdict) "
+                          "there overstate the attitude error; inclination and total do not")
     res.details = d
 
 

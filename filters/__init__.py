@@ -1,1 +1,2 @@
-"""Real-time filters replayed from raw data: the seed paper's EKF (issue 6: not yet built)."""
+"""Real-time filters replayed from raw data: the seed paper's EKF (`ahrsref.filters.ekf`)
+and tuning sweeps over it (`ahrsref.filters.tune`)."""

@@ -16,6 +16,7 @@ import pytest
 from ahrsref.cli import main
 from ahrsref.datasets.run import Run, write_run
 from ahrsref.datasets.simulate import simulate
+from ahrsref.errors import AhrsrefWarning
 from ahrsref.eval.align import Alignment
 from ahrsref.eval.score import score
 from ahrsref.geometry import quat_from_euler_zyx, quat_from_rotvec, quat_interp, quat_multiply
@@ -42,7 +43,8 @@ def test_alignment_recovers_known_offsets(profile: str, duration: float | None):
     run = simulate(profile, seed=3, duration_s=duration).run
     t = run.attitude["truth"]["t"].to_numpy()
     run.attitude["est"] = _table(t, _offset_estimate(run))
-    res = score(run, "est", "truth", {"time", "mount", "heading"})
+    with pytest.warns(AhrsrefWarning, match="not scored"):  # the delayed estimate starts with NaN rows
+        res = score(run, "est", "truth", {"time", "mount", "heading"})
     a = res.alignment
     assert abs(a.time_offset_s - TAU_S) < 0.005, a.time_offset_s
     assert np.abs(np.array(a.mount_rpy_deg) - np.array(MOUNT_DEG)).max() < 0.1, a.mount_rpy_deg
@@ -51,7 +53,8 @@ def test_alignment_recovers_known_offsets(profile: str, duration: float | None):
     from ahrsref.eval import align as al
 
     true = Alignment(time_offset_s=TAU_S, mount_rpy_deg=MOUNT_DEG, heading_offset_deg=HEADING_DEG)
-    res_true = score(run, "est", "truth")
+    with pytest.warns(AhrsrefWarning, match="not scored"):
+        res_true = score(run, "est", "truth")
     q_ref = al.apply(true, t, t, run.attitude["truth"][["qw", "qx", "qy", "qz"]].to_numpy())
     from ahrsref.eval.metrics import all_stats, errors_deg
 
@@ -97,8 +100,9 @@ def test_reference_nan_gaps_scored_on_valid_samples_only():
     q_gap = q_ref.copy()
     q_gap[500:800] = np.nan  # tracking lost for 3 s
     run.attitude = {"ref": _table(t, q_gap), "est": _table(t, q_est)}
-    res = score(run, "est", "ref")
-    assert res.samples == 2000 - 300 - 1  # the two samples next to the gap bound it; the one after is kept
+    with pytest.warns(AhrsrefWarning, match="300 of 2000 est samples not scored"):
+        res = score(run, "est", "ref")
+    assert res.samples == 2000 - 300  # the valid samples either side of the gap bound it and are kept
     assert abs(res.stats["heading"]["mean"] - 2.0) < 1e-9 and res.stats["heading"]["std"] < 1e-9
     assert not res.mask[500:800].any()
 
@@ -172,3 +176,32 @@ def test_score_bad_input_exit_2(tmp_path: Path, capsys, extra: list[str], match:
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and match in err, err
     assert not (tmp_path / "o").exists()
+
+
+def test_short_constant_and_bad_cases(tmp_path: Path, capsys):
+    """Fixes from review: a 5-sample estimate, a constant error (its histogram), a
+    constant reference with --align time (no fake offset), an infinite limit."""
+    from ahrsref.eval.report import write_outputs
+
+    run = simulate("fms", seed=4, duration_s=30.0).run
+    tr = run.attitude["truth"]
+    t, q = tr["t"].to_numpy(), tr[["qw", "qx", "qy", "qz"]].to_numpy()
+    run.attitude = {"truth": tr, "short": _table(t[1000:1005], q[1000:1005]),
+                    "turned": _table(t, quat_multiply(quat_from_euler_zyx(math.radians(5.0), 0.0, 0.0), q)),
+                    "still": _table(t, np.tile(q[0], (t.size, 1)))}
+    assert score(run, "short", "truth").samples == 5
+    res = score(run, "turned", "truth")
+    assert abs(res.stats["heading"]["mean"] - 5.0) < 1e-9
+    write_outputs(res, tmp_path / "o")  # the constant error's histogram draws
+    r2 = score(run, "truth", "still", {"time"})
+    assert r2.alignment.time_offset_s == 0.0 and any("time offset not estimated" in n for n in r2.alignment.notes)
+    write_run(simulate("fms", seed=1, duration_s=10.0).run, tmp_path / "r")
+    assert main(["--quiet", "score", str(tmp_path / "r"), "--estimate", "ekf", "--reference", "truth",
+                 "--spec", "roll_pitch=inf", "--out", str(tmp_path / "x")]) == 2
+    assert main(["--quiet", "score", str(tmp_path / "r"), "--estimate", "ekf", "--reference", "truth",
+                 "--out", str(tmp_path / "r" / "attitude")]) == 2
+    assert "inside the run folder" in capsys.readouterr().err
+    (tmp_path / "afile").write_text("x")
+    assert main(["--quiet", "score", str(tmp_path / "r"), "--estimate", "ekf", "--reference", "truth",
+                 "--out", str(tmp_path / "afile")]) == 2
+    assert (tmp_path / "afile").read_text() == "x"

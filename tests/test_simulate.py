@@ -125,8 +125,8 @@ def test_cli_profiles_write_valid_runs(tmp_path: Path, profile: str):
     assert ("depth" in run.aiding) == (profile in ("fms", "mission"))
     q_err = quat_multiply(quats(run.attitude["ekf"]), quat_conjugate(quats(run.attitude["truth"])))
     ypr = np.degrees(quat_to_euler_zyx(q_err))
-    rms = np.sqrt(np.mean(ypr**2, axis=0))
-    assert 0.5 < rms[0] < 3.0 and 0.1 < rms[1] < 1.0 and 0.1 < rms[2] < 1.0
+    rms = np.sqrt(np.mean(ypr[run.t_s > 30.0] ** 2, axis=0))  # the replayed EKF, after it converged
+    assert rms[0] < 3.0 and rms[1] < 1.0 and rms[2] < 1.0, rms
 
 
 def test_sensor_file_sets_field_and_dip(tmp_path: Path, capsys):

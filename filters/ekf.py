@@ -1,0 +1,390 @@
+"""The seed paper's real-time AHRS filter, replayed from raw data.
+
+A multiplicative EKF (the "MEKF" of attitude estimation):
+
+* nominal state: the attitude q_nb (body -> NED, scalar first) and the gyro
+  bias b [rad/s]; error state x = (dtheta, db), 6 x 1, with
+  ``q_true = q (x) Exp(dtheta)`` (body-frame rotation error);
+* propagation with each gyro sample (``omega = gyro - b``, the sample's
+  interval per meta ``gyro_sample_covers``): ``q <- q (x) Exp(omega dt)``,
+  ``Phi = I + F dt`` with ``F = [[-[omega]x, -I], [0, 0]]``, process noise
+  ``diag(N_g^2 dt I, K_b^2 dt I)``;
+* gravity update from the accelerometer direction: the measured unit
+  specific force against the predicted ``-R^T e_down`` (so H = [[h]x, 0]),
+  noise ``sigma_accel_rad`` (rad on the unit sphere);
+* G-slave: when | |f| - g | exceeds ``gslave_accel_m_s2`` or |omega| exceeds
+  ``gslave_rate_rad_s``, the accelerometer's sigma is multiplied by
+  ``gslave_factor`` (the filter then trusts its gyros in turns and
+  accelerations); with ``use_speed`` and a forward speed u (aiding/speed or
+  meta.nominal_speed_m_s) the centripetal ``omega x (u, 0, 0)`` and the
+  along-track ``du/dt`` are removed from the specific force first;
+* heading update from the magnetometer: the azimuth of the field rotated into
+  NED by the current attitude, against magnetic north (``declination_deg``),
+  with H = e_z^T R (a heading-only row: field errors do not reach roll and
+  pitch); innovations beyond ``mag_gate_sigmas`` are skipped (disturbances).
+
+The inner loop is compiled with numba (`_run`), so a replay runs at well over
+200k samples/s on one core (benchmarks/ekf_speed.py).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numba import njit
+
+from ahrsref.config import read_toml
+from ahrsref.errors import InputError
+from ahrsref.geometry import G0_M_S2
+
+
+@dataclass(frozen=True)
+class EkfParams:
+    """Parameters of the replayed EKF.
+
+    Attributes:
+        gyro_noise_rad_s_rthz: gyro white noise density [rad/s/sqrt(Hz)]. Default 3e-4.
+        gyro_bias_rw_rad_s_rts: gyro bias random walk [rad/s/sqrt(s)]. Default 1e-5.
+        initial_bias_sigma_rad_s: 1-sigma of the initial bias [rad/s]. Default 0.005 (1000 deg/h).
+        initial_attitude_sigma_rad: 1-sigma of the initial attitude error [rad]. Default 0.1.
+        sigma_accel_rad: sigma of the measured gravity direction [rad]. Default 0.05.
+        accel_update_every: use every n-th accelerometer sample. Default 1.
+        gslave: enable the G-slave mode. Default True.
+        gslave_accel_m_s2: | |f| - g | above which G-slave engages [m/s^2]. Default 0.3.
+        gslave_rate_rad_s: |omega| above which G-slave engages [rad/s]. Default 0.01
+            (0.57 deg/s: the fms turns peak at 2 deg/s; at 0.05 it never engaged there and
+            the turn roll error without a speed was 0.93 deg RMS, at 0.01 0.09 deg).
+        gslave_factor: accelerometer sigma multiplier while engaged. Default 30.
+        use_speed: remove the centripetal term with a known forward speed. Default True.
+        sigma_mag_rad: sigma of the magnetometer heading [rad]. Default 0.05.
+        mag_update_every: use every n-th magnetometer sample. Default 1.
+        mag_gate_sigmas: skip heading innovations beyond this many sigmas. Default 5.
+        declination_deg: magnetic declination [deg] (magnetic north east of true);
+            NaN takes meta.magnetic.declination_deg (0 without it). Default NaN.
+        init_s: seconds of data averaged for the initial TRIAD attitude. Default 1.
+    """
+
+    gyro_noise_rad_s_rthz: float = 3e-4
+    gyro_bias_rw_rad_s_rts: float = 1e-5
+    initial_bias_sigma_rad_s: float = 0.005
+    initial_attitude_sigma_rad: float = 0.1
+    sigma_accel_rad: float = 0.05
+    accel_update_every: int = 1
+    gslave: bool = True
+    gslave_accel_m_s2: float = 0.3
+    gslave_rate_rad_s: float = 0.01
+    gslave_factor: float = 30.0
+    use_speed: bool = True
+    sigma_mag_rad: float = 0.05
+    mag_update_every: int = 1
+    mag_gate_sigmas: float = 5.0
+    declination_deg: float = float("nan")
+    init_s: float = 1.0
+
+
+#: Fields that may be 0 or negative.
+_SIGNED = {"declination_deg"}
+
+
+def check_params(values: dict[str, Any], src: str) -> EkfParams:
+    """An `EkfParams` from a mapping of field values, each checked (InputError)."""
+    known = {f.name for f in dataclasses.fields(EkfParams)}
+    default = EkfParams()
+    out: dict[str, Any] = {}
+    for key, val in values.items():
+        if key not in known:
+            raise InputError(f"{src}: unknown EKF parameter {key!r} (known: {', '.join(sorted(known))})")
+        d = getattr(default, key)
+        if isinstance(d, bool):
+            if not isinstance(val, bool):
+                raise InputError(f"{src}: {key} = {val!r}, expected true or false")
+        elif isinstance(val, bool) or not isinstance(val, int | float):
+            raise InputError(f"{src}: {key} = {val!r}, expected a number")
+        elif key not in _SIGNED and not (math.isfinite(val) and val > 0):
+            raise InputError(f"{src}: {key} = {val!r}, expected a positive number")
+        elif isinstance(d, int) and not isinstance(d, bool):
+            if int(val) != val:
+                raise InputError(f"{src}: {key} = {val!r}, expected a whole number")
+            val = int(val)
+        out[key] = val
+    return dataclasses.replace(default, **out)
+
+
+def load_params(path: str | os.PathLike[str] | None) -> EkfParams:
+    """Defaults, with the fields a TOML file gives replaced (checked)."""
+    if path is None:
+        return EkfParams()
+    return check_params(read_toml(Path(path), "EKF parameters"), str(path))
+
+
+@njit(cache=True)
+def _run(gyro: np.ndarray, f_b: np.ndarray, mag: np.ndarray, mag_ok: np.ndarray, dt: np.ndarray,
+         speed: np.ndarray, speed_rate: np.ndarray, q0: np.ndarray, b0: np.ndarray, p: np.ndarray,
+         g0: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover - compiled
+    """The filter loop (see the module docs), written out in scalars and small
+    preallocated arrays: no allocation per sample. ``p`` packs the parameters:
+    [N_g, K_b, sig_b0, sig_att0, sig_acc, acc_every, gslave, gs_acc, gs_rate, gs_factor,
+    sig_mag, mag_every, gate, decl_rad]."""
+    n = gyro.shape[0]
+    q_out = np.empty((n, 4))
+    b_out = np.empty((n, 3))
+    s_out = np.empty((n, 3))
+    q = q0.copy()
+    b = b0.copy()
+    pm = np.zeros((6, 6))
+    for i in range(3):
+        pm[i, i] = p[3] ** 2
+        pm[i + 3, i + 3] = p[2] ** 2
+    pht = np.zeros((6, 3))
+    kg = np.zeros((6, 3))
+    hm = np.zeros((3, 3))
+    sm = np.zeros((3, 3))
+    si = np.zeros((3, 3))
+    dx = np.zeros(6)
+    a = np.zeros((3, 3))
+    t1 = np.zeros((3, 3))
+    t2 = np.zeros((3, 3))
+    n_g2, k_b2 = p[0] ** 2, p[1] ** 2
+    acc_every, mag_every = int(p[5]), int(p[11])
+    cos_d, sin_d = math.cos(p[13]), math.sin(p[13])
+    rr = np.zeros((3, 3))
+    for k in range(n):
+        q_out[k, 0], q_out[k, 1], q_out[k, 2], q_out[k, 3] = q[0], q[1], q[2], q[3]
+        b_out[k, 0], b_out[k, 1], b_out[k, 2] = b[0], b[1], b[2]
+        for i in range(3):
+            s_out[k, i] = math.sqrt(max(pm[i, i], 0.0))
+        _rot(q, rr)
+        wx, wy, wz = gyro[k, 0] - b[0], gyro[k, 1] - b[1], gyro[k, 2] - b[2]
+        rate = math.sqrt(wx * wx + wy * wy + wz * wz)
+        # --- gravity update
+        if acc_every > 0 and k % acc_every == 0:
+            fx, fy, fz = f_b[k, 0], f_b[k, 1], f_b[k, 2]
+            u = speed[k]
+            if u != 0.0:  # omega x (u, 0, 0) = (0, wz u, -wy u), and du/dt along x
+                fx = fx - speed_rate[k]
+                fy = fy - wz * u
+                fz = fz + wy * u
+            fn = math.sqrt(fx * fx + fy * fy + fz * fz)
+            if fn > 1e-6:
+                sig = p[4]
+                if p[6] > 0.5 and (abs(fn - g0) > p[7] or rate > p[8]):
+                    sig = sig * p[9]
+                hx, hy, hz = -rr[2, 0], -rr[2, 1], -rr[2, 2]  # predicted up in the body: R^T (0, 0, -1)
+                nu0, nu1, nu2 = fx / fn - hx, fy / fn - hy, fz / fn - hz
+                # H_theta = [h]x
+                hm[0, 0], hm[0, 1], hm[0, 2] = 0.0, -hz, hy
+                hm[1, 0], hm[1, 1], hm[1, 2] = hz, 0.0, -hx
+                hm[2, 0], hm[2, 1], hm[2, 2] = -hy, hx, 0.0
+                for r in range(6):  # P H^T
+                    for c in range(3):
+                        acc = 0.0
+                        for j in range(3):
+                            acc += pm[r, j] * hm[c, j]
+                        pht[r, c] = acc
+                for r in range(3):  # S = H P H^T + sig^2 I
+                    for c in range(3):
+                        acc = 0.0
+                        for j in range(3):
+                            acc += hm[r, j] * pht[j, c]
+                        sm[r, c] = acc
+                    sm[r, r] += sig * sig
+                _inv3(sm, si)
+                for r in range(6):
+                    for c in range(3):
+                        acc = 0.0
+                        for j in range(3):
+                            acc += pht[r, j] * si[j, c]
+                        kg[r, c] = acc
+                    dx[r] = kg[r, 0] * nu0 + kg[r, 1] * nu1 + kg[r, 2] * nu2
+                for r in range(6):  # P -= K (P H^T)^T, kept symmetric
+                    for c in range(r, 6):
+                        v = pm[r, c] - (kg[r, 0] * pht[c, 0] + kg[r, 1] * pht[c, 1] + kg[r, 2] * pht[c, 2])
+                        pm[r, c] = v
+                        pm[c, r] = v
+                _inject(q, b, dx)
+                _rot(q, rr)
+        # --- heading update
+        if mag_ok[k] and mag_every > 0 and k % mag_every == 0:
+            mx, my, mz = mag[k, 0], mag[k, 1], mag[k, 2]
+            m_n0 = rr[0, 0] * mx + rr[0, 1] * my + rr[0, 2] * mz
+            m_n1 = rr[1, 0] * mx + rr[1, 1] * my + rr[1, 2] * mz
+            if m_n0 * m_n0 + m_n1 * m_n1 > 1e-6:
+                az = math.atan2(m_n1 * cos_d - m_n0 * sin_d, m_n0 * cos_d + m_n1 * sin_d)
+                h0, h1, h2 = rr[2, 0], rr[2, 1], rr[2, 2]  # e_z^T R
+                for r in range(6):
+                    pht[r, 0] = pm[r, 0] * h0 + pm[r, 1] * h1 + pm[r, 2] * h2
+                s1 = h0 * pht[0, 0] + h1 * pht[1, 0] + h2 * pht[2, 0] + p[10] * p[10]
+                if az * az <= p[12] * p[12] * s1:
+                    for r in range(6):
+                        dx[r] = -pht[r, 0] / s1 * az
+                    for r in range(6):
+                        for c in range(r, 6):
+                            v = pm[r, c] - pht[r, 0] * pht[c, 0] / s1
+                            pm[r, c] = v
+                            pm[c, r] = v
+                    _inject(q, b, dx)
+                    wx, wy, wz = gyro[k, 0] - b[0], gyro[k, 1] - b[1], gyro[k, 2] - b[2]
+        # --- propagate over [t_k, t_k+1]
+        h = dt[k]
+        ang = math.sqrt(wx * wx + wy * wy + wz * wz) * h
+        if ang > 1e-12:
+            sa = math.sin(0.5 * ang) / (ang / h)
+            dq0, dq1, dq2, dq3 = math.cos(0.5 * ang), wx * sa, wy * sa, wz * sa
+        else:
+            dq0, dq1, dq2, dq3 = 1.0, 0.5 * wx * h, 0.5 * wy * h, 0.5 * wz * h
+        w, x, y, z = q[0], q[1], q[2], q[3]
+        q0n = w * dq0 - x * dq1 - y * dq2 - z * dq3
+        q1n = w * dq1 + x * dq0 + y * dq3 - z * dq2
+        q2n = w * dq2 - x * dq3 + y * dq0 + z * dq1
+        q3n = w * dq3 + x * dq2 - y * dq1 + z * dq0
+        nq = math.sqrt(q0n * q0n + q1n * q1n + q2n * q2n + q3n * q3n)
+        q[0], q[1], q[2], q[3] = q0n / nq, q1n / nq, q2n / nq, q3n / nq
+        # Phi = [[A, -h I], [0, I]], A = I - [omega]x h:
+        # Ptt' = A Ptt A^T - h (A Ptb + Pbt A^T) + h^2 Pbb; Ptb' = A Ptb - h Pbb
+        a[0, 0], a[0, 1], a[0, 2] = 1.0, wz * h, -wy * h
+        a[1, 0], a[1, 1], a[1, 2] = -wz * h, 1.0, wx * h
+        a[2, 0], a[2, 1], a[2, 2] = wy * h, -wx * h, 1.0
+        for r in range(3):
+            for c in range(3):
+                acc = 0.0
+                acc2 = 0.0
+                for j in range(3):
+                    acc += a[r, j] * pm[j, c]  # A Ptt
+                    acc2 += a[r, j] * pm[j, c + 3]  # A Ptb
+                t1[r, c] = acc
+                t2[r, c] = acc2 - h * pm[r + 3, c + 3]  # new Ptb
+        for r in range(3):
+            for c in range(3):
+                acc = 0.0
+                for j in range(3):
+                    acc += t1[r, j] * a[c, j]  # A Ptt A^T
+                # - h (A Ptb)_rc - h (Pbt A^T)_rc + h^2 Pbb_rc, with A Ptb = t2 + h Pbb
+                apb_rc = t2[r, c] + h * pm[r + 3, c + 3]
+                apb_cr = t2[c, r] + h * pm[c + 3, r + 3]
+                si[r, c] = acc - h * (apb_rc + apb_cr) + h * h * pm[r + 3, c + 3]
+        for r in range(3):
+            for c in range(3):
+                pm[r, c] = si[r, c]
+                pm[r, c + 3] = t2[r, c]
+                pm[c + 3, r] = t2[r, c]
+        for i in range(3):
+            pm[i, i] += n_g2 * h
+            pm[i + 3, i + 3] += k_b2 * h
+    return q_out, b_out, s_out
+
+
+@njit(cache=True)
+def _rot(q: np.ndarray, rr: np.ndarray) -> None:  # pragma: no cover - compiled
+    """R_nb of q into rr."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    rr[0, 0] = 1 - 2 * (y * y + z * z)
+    rr[0, 1] = 2 * (x * y - w * z)
+    rr[0, 2] = 2 * (x * z + w * y)
+    rr[1, 0] = 2 * (x * y + w * z)
+    rr[1, 1] = 1 - 2 * (x * x + z * z)
+    rr[1, 2] = 2 * (y * z - w * x)
+    rr[2, 0] = 2 * (x * z - w * y)
+    rr[2, 1] = 2 * (y * z + w * x)
+    rr[2, 2] = 1 - 2 * (x * x + y * y)
+
+
+@njit(cache=True)
+def _inv3(m: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
+    """Inverse of a 3 x 3 matrix into out (cofactors)."""
+    a, b, c = m[0, 0], m[0, 1], m[0, 2]
+    d, e, f = m[1, 0], m[1, 1], m[1, 2]
+    g, h, i = m[2, 0], m[2, 1], m[2, 2]
+    co0, co1, co2 = e * i - f * h, f * g - d * i, d * h - e * g
+    det = a * co0 + b * co1 + c * co2
+    inv = 1.0 / det
+    out[0, 0], out[0, 1], out[0, 2] = co0 * inv, (c * h - b * i) * inv, (b * f - c * e) * inv
+    out[1, 0], out[1, 1], out[1, 2] = co1 * inv, (a * i - c * g) * inv, (c * d - a * f) * inv
+    out[2, 0], out[2, 1], out[2, 2] = co2 * inv, (b * g - a * h) * inv, (a * e - b * d) * inv
+
+
+@njit(cache=True)
+def _inject(q: np.ndarray, b: np.ndarray, dx: np.ndarray) -> None:  # pragma: no cover - compiled
+    """q <- q (x) Exp(dtheta), b <- b + db, in place."""
+    tx, ty, tz = dx[0], dx[1], dx[2]
+    ang = math.sqrt(tx * tx + ty * ty + tz * tz)
+    if ang > 1e-12:
+        s = math.sin(0.5 * ang) / ang
+        d0, d1, d2, d3 = math.cos(0.5 * ang), tx * s, ty * s, tz * s
+    else:
+        d0, d1, d2, d3 = 1.0, 0.5 * tx, 0.5 * ty, 0.5 * tz
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    o0 = w * d0 - x * d1 - y * d2 - z * d3
+    o1 = w * d1 + x * d0 + y * d3 - z * d2
+    o2 = w * d2 - x * d3 + y * d0 + z * d1
+    o3 = w * d3 + x * d2 - y * d1 + z * d0
+    nq = math.sqrt(o0 * o0 + o1 * o1 + o2 * o2 + o3 * o3)
+    q[0], q[1], q[2], q[3] = o0 / nq, o1 / nq, o2 / nq, o3 / nq
+    b[0] += dx[3]
+    b[1] += dx[4]
+    b[2] += dx[5]
+
+
+def _speed(run: Any, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Forward speed [m/s] and its rate at ``t`` (zeros without a source)."""
+    if "speed" in run.aiding and len(run.aiding["speed"]) >= 2:
+        sp = run.aiding["speed"]
+        ts, us = sp["t"].to_numpy(), sp["speed_m_s"].to_numpy()
+        return np.interp(t, ts, us), np.interp(t, ts, np.gradient(us, ts))
+    nominal = run.meta.get("nominal_speed_m_s")
+    if isinstance(nominal, int | float) and nominal > 0:
+        return np.full(t.shape, float(nominal)), np.zeros(t.shape)
+    return np.zeros(t.shape), np.zeros(t.shape)
+
+
+@dataclass
+class ReplayResult:
+    """The replayed filter: attitude (N, 4), 1-sigma of its body-frame error (N, 3) [rad], bias (N, 3)."""
+
+    t_s: np.ndarray
+    q_nb_wxyz: np.ndarray
+    sigma_rad: np.ndarray
+    gyro_bias_rad_s: np.ndarray
+
+    def table(self) -> Any:
+        """An attitude table (sigma columns: the error state's sigmas, body axes ~ roll, pitch, yaw)."""
+        import pandas as pd
+
+        q, s = self.q_nb_wxyz, self.sigma_rad
+        return pd.DataFrame({"t": self.t_s, "qw": q[:, 0], "qx": q[:, 1], "qy": q[:, 2], "qz": q[:, 3],
+                             "sigma_roll": s[:, 0], "sigma_pitch": s[:, 1], "sigma_yaw": s[:, 2]})
+
+
+def replay(run: Any, params: EkfParams | None = None, calibration: dict[str, Any] | None = None) -> ReplayResult:
+    """Run the EKF over ``run``'s raw IMU and magnetometer data."""
+    from ahrsref.smoother.attitude import _triad, calibrated_mag, interval_gyro, sample_intervals
+
+    p = params or EkfParams()
+    if run.mag is None:
+        raise InputError(f"{run.name}: the EKF needs a magnetometer (mag.parquet) for its heading")
+    t = run.t_s
+    gyro = np.ascontiguousarray(interval_gyro(run), dtype=np.float64)
+    f_b = np.ascontiguousarray(run.f_b_m_s2, dtype=np.float64)
+    mag, covered = calibrated_mag(run, calibration)
+    dt = sample_intervals(t)
+    speed, speed_rate = _speed(run, t) if p.use_speed else (np.zeros(t.size), np.zeros(t.size))
+    decl = p.declination_deg
+    if not math.isfinite(decl):
+        decl = float((run.meta.get("magnetic") or {}).get("declination_deg", 0.0))
+    n0 = max(1, int(np.searchsorted(t, t[0] + p.init_s)))
+    r0 = _triad(-f_b[:n0].mean(axis=0), mag[:n0].mean(axis=0), math.radians(decl))
+    from ahrsref.geometry import matrix_to_quat
+
+    q0 = matrix_to_quat(r0)
+    packed = np.array([p.gyro_noise_rad_s_rthz, p.gyro_bias_rw_rad_s_rts, p.initial_bias_sigma_rad_s,
+                       p.initial_attitude_sigma_rad, p.sigma_accel_rad, float(p.accel_update_every),
+                       1.0 if p.gslave else 0.0, p.gslave_accel_m_s2, p.gslave_rate_rad_s, p.gslave_factor,
+                       p.sigma_mag_rad, float(p.mag_update_every), p.mag_gate_sigmas, math.radians(decl)])
+    q, b, s = _run(gyro, f_b, np.ascontiguousarray(mag), covered.astype(np.bool_), dt, speed, speed_rate,
+                   np.asarray(q0, dtype=np.float64), np.zeros(3), packed, G0_M_S2)
+    return ReplayResult(t_s=t, q_nb_wxyz=q, sigma_rad=s, gyro_bias_rad_s=b)

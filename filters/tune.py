@@ -1,0 +1,271 @@
+"""Tuning sweeps of the EKF over runs, scored against a reference, on Dask.
+
+A task is one (run, parameter point): replay the EKF with those parameters
+(`ahrsref.filters.ekf.replay`, with the run's calibration.json when it has
+one) and score it against the run's ``reference`` table
+(`ahrsref.eval.score.score`). Tasks are pure: the same task gives the same
+row, so a task lost with a worker is simply run again, and a finished task is
+never run twice on ``--resume``.
+
+Grid file (TOML)::
+
+    reference = "smoothed"      # optional; --reference overrides it
+    objective = "spec"          # "spec" (default) or "total_rms"
+
+    [fixed]                     # optional: the same for every point
+    use_speed = false
+
+    [grid]                      # lists: their cartesian product
+    sigma_mag_rad = [0.02, 0.05, 0.1]
+    gslave_factor = [1.0, 10.0, 30.0]
+
+    [random]                    # or (instead of [grid]) a random search
+    points = 50
+    seed = 1
+    [random.ranges]             # [low, high] uniform, or {log = [low, high]}
+    sigma_accel_rad = [0.01, 0.2]
+    gyro_noise_rad_s_rthz = {log = [1e-4, 1e-2]}
+
+Objective (the ``score`` column, lower is better): ``spec`` is the worst of
+roll RMS / roll-pitch limit, pitch RMS / roll-pitch limit and heading RMS /
+heading limit, so a score under 1 meets the spec on RMS; ``total_rms`` is
+the RMS of the total attitude error in degrees.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import math
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ahrsref.config import read_toml
+from ahrsref.errors import InputError
+from ahrsref.filters.ekf import check_params
+
+OBJECTIVES = ("spec", "total_rms")
+
+
+@dataclass
+class Grid:
+    """The points of a sweep and how they are scored."""
+
+    points: list[dict[str, Any]]
+    names: list[str]
+    reference: str | None
+    objective: str
+
+
+def load_grid(path: str | os.PathLike[str]) -> Grid:
+    """Read and check a grid file (see the module docs)."""
+    src = Path(path)
+    spec = read_toml(src, "grid")
+    known = {"reference", "objective", "fixed", "grid", "random"}
+    for key in spec:
+        if key not in known:
+            raise InputError(f"{src}: unknown key {key!r} (expected {', '.join(sorted(known))})")
+    objective = spec.get("objective", "spec")
+    if objective not in OBJECTIVES:
+        raise InputError(f"{src}: objective {objective!r}, expected one of {', '.join(OBJECTIVES)}")
+    reference = spec.get("reference")
+    if reference is not None and not isinstance(reference, str):
+        raise InputError(f"{src}: reference {reference!r}, expected an attitude table name")
+    fixed = spec.get("fixed", {})
+    if not isinstance(fixed, dict):
+        raise InputError(f"{src}: [fixed] must be a table of parameter = value")
+    if ("grid" in spec) == ("random" in spec):
+        raise InputError(f"{src}: give exactly one of [grid] or [random]")
+    points: list[dict[str, Any]] = []
+    if "grid" in spec:
+        grid = spec["grid"]
+        if not isinstance(grid, dict) or not grid:
+            raise InputError(f"{src}: [grid] must list values for at least one parameter")
+        names = list(grid)
+        for name in names:
+            if not isinstance(grid[name], list) or not grid[name]:
+                raise InputError(f"{src}: grid.{name} = {grid[name]!r}, expected a non-empty list of values")
+        for combo in itertools.product(*(grid[n] for n in names)):
+            points.append({**fixed, **dict(zip(names, combo, strict=True))})
+    else:
+        rnd = spec["random"]
+        n_pts, seed, ranges = rnd.get("points"), rnd.get("seed", 0), rnd.get("ranges")
+        if not isinstance(n_pts, int) or isinstance(n_pts, bool) or n_pts < 1:
+            raise InputError(f"{src}: random.points = {n_pts!r}, expected a whole number >= 1")
+        if not isinstance(ranges, dict) or not ranges:
+            raise InputError(f"{src}: [random.ranges] must give [low, high] for at least one parameter")
+        rng = np.random.default_rng(seed if isinstance(seed, int) else 0)
+        names = list(ranges)
+        draws: dict[str, np.ndarray] = {}
+        for name, rg in ranges.items():
+            log = isinstance(rg, dict) and list(rg) == ["log"]
+            lo_hi = rg["log"] if log else rg
+            if not (isinstance(lo_hi, list) and len(lo_hi) == 2
+                    and all(isinstance(v, int | float) and not isinstance(v, bool) for v in lo_hi)
+                    and lo_hi[0] < lo_hi[1] and (not log or lo_hi[0] > 0)):
+                raise InputError(f"{src}: random.ranges.{name} = {rg!r}, expected [low, high] with low < high "
+                                 "(or {log = [low, high]} with 0 < low)")
+            lo, hi = float(lo_hi[0]), float(lo_hi[1])
+            u = rng.uniform(0.0, 1.0, n_pts)
+            draws[name] = np.exp(np.log(lo) + u * (np.log(hi) - np.log(lo))) if log else lo + u * (hi - lo)
+        for i in range(n_pts):
+            points.append({**fixed, **{n: float(draws[n][i]) for n in names}})
+    for pt in points:
+        check_params(pt, str(src))  # every point is a valid EkfParams
+    return Grid(points=points, names=names, reference=reference, objective=objective)
+
+
+def task_key(run_dir: str, params: dict[str, Any], reference: str, objective: str) -> str:
+    """A stable key of a task (its inputs), for Dask and for resuming."""
+    blob = json.dumps({"run": str(Path(run_dir).resolve()), "params": params, "reference": reference,
+                       "objective": objective}, sort_keys=True)
+    return "tune-" + hashlib.sha1(blob.encode()).hexdigest()[:20]
+
+
+def objective_value(stats: dict[str, Any], objective: str, roll_pitch_limit: float = 1.0,
+                    heading_limit: float = 3.0) -> float:
+    if objective == "total_rms":
+        return float(stats["total"]["rms"])
+    return float(max(stats["roll"]["rms"] / roll_pitch_limit, stats["pitch"]["rms"] / roll_pitch_limit,
+                     stats["heading"]["rms"] / heading_limit))
+
+
+def run_task(task: dict[str, Any]) -> dict[str, Any]:
+    """Replay and score one (run, point): the row of the results table."""
+    from ahrsref.datasets.run import read_run
+    from ahrsref.eval.score import score
+    from ahrsref.filters.ekf import replay
+    from ahrsref.smoother.calibration_input import load_calibration
+
+    t0 = time.perf_counter()
+    run_dir = Path(task["run"])
+    run = read_run(run_dir)
+    cal_path = run_dir / "calibration.json"
+    cal = load_calibration(cal_path) if cal_path.is_file() else None
+    res = replay(run, check_params(task["params"], "grid"), cal)
+    run.attitude["_tune"] = res.table()
+    sc = score(run, "_tune", task["reference"])
+    row: dict[str, Any] = {"key": task["key"], "run": run.name, "run_dir": str(run_dir), "point": task["point"]}
+    row.update({f"param.{k}": v for k, v in task["params"].items()})
+    for axis, st in sc.stats.items():
+        for stat in ("rms", "max_abs", "mean"):
+            row[f"{axis}_{stat}"] = st[stat]
+    row["samples"] = sc.samples
+    row["spec_pass"] = sc.passed
+    row["score"] = objective_value(sc.stats, task["objective"])
+    row["seconds"] = time.perf_counter() - t0
+    return row
+
+
+def build_tasks(runs: list[str], grid: Grid, reference: str) -> list[dict[str, Any]]:
+    tasks = []
+    for run_dir in runs:
+        for i, pt in enumerate(grid.points):
+            tasks.append({"run": str(run_dir), "point": i, "params": pt, "reference": reference,
+                          "objective": grid.objective, "key": task_key(str(run_dir), pt, reference, grid.objective)})
+    return tasks
+
+
+def read_done(path: Path) -> dict[str, dict[str, Any]]:
+    """Rows already in ``results.jsonl`` by key (a last line cut by an interruption is ignored)."""
+    done: dict[str, dict[str, Any]] = {}
+    if not path.is_file():
+        return done
+    for line in path.read_text(encoding="utf-8").splitlines():
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if isinstance(row, dict) and "key" in row:
+            done[row["key"]] = row
+    return done
+
+
+def sweep(tasks: list[dict[str, Any]], out_dir: Path, scheduler: str | None = None, resume: bool = False,
+          workers: int | None = None, on_row: Any = None) -> tuple[list[dict[str, Any]], int]:
+    """Run ``tasks`` on Dask, appending each row to ``out_dir/results.jsonl`` as it
+    arrives. Returns (all rows, how many tasks ran now)."""
+    from distributed import Client, LocalCluster, as_completed
+
+    from ahrsref.progress import progress
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    log = out_dir / "results.jsonl"
+    if log.exists() and not resume:
+        raise InputError(f"{out_dir}: holds results of a sweep (results.jsonl); give --resume to go on with it, "
+                         "or another --out")
+    done = read_done(log) if resume else {}
+    if resume and log.exists():  # keep the valid rows only: a line cut by an interruption goes
+        log.write_text("".join(json.dumps(r) + "\n" for r in done.values()), encoding="utf-8")
+    todo = [t for t in tasks if t["key"] not in done]
+    cluster = None
+    if scheduler:
+        sched = Path(scheduler)
+        client = Client(scheduler_file=str(sched)) if sched.is_file() else Client(scheduler, timeout="20s")
+    else:
+        cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+                               processes=True, dashboard_address=None)
+        client = Client(cluster)
+    try:
+        with log.open("a", encoding="utf-8") as fh:
+            futures = [client.submit(run_task, t, key=t["key"], pure=True, retries=3) for t in todo]
+            bar = progress(as_completed(futures), "tune", total=len(futures), unit="task")
+            for fut in bar:
+                row = fut.result()
+                if row["key"] in done:
+                    continue
+                done[row["key"]] = row
+                fh.write(json.dumps(_json_safe(row)) + "\n")
+                fh.flush()
+                os.fsync(fh.fileno())
+                if on_row is not None:
+                    on_row(row)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    keys = [t["key"] for t in tasks]
+    return [done[k] for k in keys if k in done], len(todo)
+
+
+def _json_safe(obj: Any) -> Any:
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj
+
+
+def summarise(rows: list[dict[str, Any]], names: list[str]) -> dict[str, Any]:
+    """The best point over all runs by mean score and by worst-case score."""
+    import pandas as pd
+
+    df = pd.DataFrame(rows)
+    per_point = df.groupby("point")["score"].agg(["mean", "max", "count"]).reset_index()
+    best_mean = per_point.iloc[int(np.argmin(per_point["mean"].to_numpy()))]
+    best_worst = per_point.iloc[int(np.argmin(per_point["max"].to_numpy()))]
+
+    def params_of(point: int) -> dict[str, Any]:
+        r = df[df["point"] == point].iloc[0]
+        return {n: _json_safe(r[f"param.{n}"]) for n in names if f"param.{n}" in r}
+
+    importance = {}
+    for n in names:
+        col = f"param.{n}"
+        if col in df and df[col].nunique() > 1:
+            importance[n] = float(df.groupby(col)["score"].mean().std())
+    return {"tasks": len(df), "points": int(per_point.shape[0]), "runs": int(df["run_dir"].nunique()),
+            "best_mean": {"point": int(best_mean["point"]), "mean_score": float(best_mean["mean"]),
+                          "worst_score": float(best_mean["max"]), "params": params_of(int(best_mean["point"]))},
+            "best_worst_case": {"point": int(best_worst["point"]), "mean_score": float(best_worst["mean"]),
+                                "worst_score": float(best_worst["max"]),
+                                "params": params_of(int(best_worst["point"]))},
+            "importance": dict(sorted(importance.items(), key=lambda kv: -kv[1]))}

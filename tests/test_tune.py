@@ -1,0 +1,163 @@
+"""EKF tuning sweeps: grid files, a sweep that finds a known parameter, and
+Dask: a real scheduler and worker on 127.0.0.1, a worker killed mid-sweep, resume."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from ahrsref.cli import main
+from ahrsref.datasets.run import write_run
+from ahrsref.datasets.simulate import SensorModel, simulate
+from ahrsref.errors import InputError
+from ahrsref.filters.tune import load_grid
+
+EXE = str(Path(sys.executable).with_name("ahrsref"))
+
+
+def _runs(tmp_path: Path, n: int = 2, declination_deg: float = 7.0) -> list[str]:
+    """fms runs of a sensor whose field is turned by a declination, with the true calibration."""
+    out = []
+    for i in range(n):
+        run = simulate("fms", seed=30 + i, condition="I" if i % 2 == 0 else "II",
+                       sensor=SensorModel(declination_deg=declination_deg)).run
+        d = write_run(run, tmp_path / f"r{i}")
+        sim = run.meta["simulation"]
+        (d / "calibration.json").write_text(json.dumps(
+            {"mag": {"hard_iron_uT": sim["hard_iron_uT"], "soft_iron": sim["soft_iron"]}}))
+        out.append(str(d))
+    return out
+
+
+def _grid(tmp_path: Path, text: str) -> Path:
+    (tmp_path / "g.toml").write_text(text)
+    return tmp_path / "g.toml"
+
+
+def test_grid_file(tmp_path: Path):
+    g = load_grid(_grid(tmp_path, 'reference = "truth"\n[fixed]\nuse_speed = false\n'
+                                  "[grid]\nsigma_mag_rad = [0.02, 0.05]\ngslave_factor = [1.0, 10.0, 30.0]\n"))
+    assert len(g.points) == 6 and all(p["use_speed"] is False for p in g.points) and g.reference == "truth"
+    r = load_grid(_grid(tmp_path, "[random]\npoints = 40\nseed = 3\n[random.ranges]\n"
+                                  "sigma_accel_rad = [0.01, 0.2]\ngyro_noise_rad_s_rthz = {log = [1e-4, 1e-2]}\n"))
+    vals = [p["gyro_noise_rad_s_rthz"] for p in r.points]
+    assert len(r.points) == 40 and min(vals) >= 1e-4 and max(vals) <= 1e-2
+    assert sum(v < 1e-3 for v in vals) > 10  # log-uniform: about half below the geometric middle
+    for bad, match in (("[grid]\nnope = [1.0]\n", "unknown EKF parameter 'nope'"),
+                       ("[grid]\nsigma_mag_rad = [-1.0]\n", "expected a positive number"),
+                       ("[grid]\nsigma_mag_rad = 0.1\n", "expected a non-empty list"),
+                       ("[random]\npoints = 5\n[random.ranges]\nsigma_mag_rad = [1.0, 0.5]\n", "low < high"),
+                       ('objective = "best"\n[grid]\nsigma_mag_rad = [0.1]\n', "objective 'best'"),
+                       ("[grid]\nsigma_mag_rad = [0.1]\n[random]\npoints = 2\n", "exactly one of")):
+        with pytest.raises(InputError, match=match):
+            load_grid(_grid(tmp_path, bad))
+
+
+def test_sweep_finds_the_declination(tmp_path: Path, capsys):
+    """The synthetic case makes declination 7 deg best: the sweep finds 7.5 (grid step 2.5)."""
+    runs = _runs(tmp_path)
+    grid = _grid(tmp_path, 'reference = "truth"\n[grid]\ndeclination_deg = [0.0, 2.5, 5.0, 7.5, 10.0]\n')
+    assert main(["--quiet", "tune", *runs, "--grid", str(grid), "--out", str(tmp_path / "out"),
+                 "--workers", "2"]) == 0
+    df = pd.read_parquet(tmp_path / "out" / "results.parquet")
+    assert len(df) == 10 and df["key"].is_unique  # one row per task
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["best_mean"]["params"]["declination_deg"] == 7.5
+    assert (tmp_path / "out" / "score_vs_params.png").stat().st_size > 5000
+    assert "best mean score" in capsys.readouterr().out
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _start(args: list[str], log: Path) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "dask", *args], stdout=log.open("w"), stderr=subprocess.STDOUT,
+                            start_new_session=True)
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=30)
+
+
+def _wait_for(cond, timeout: float, what: str) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return
+        time.sleep(0.1)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def _lines(path: Path) -> int:
+    return len(path.read_text().splitlines()) if path.is_file() else 0
+
+
+def test_real_scheduler_and_worker_lost_mid_sweep(tmp_path: Path):
+    """A sweep through --scheduler on a real scheduler and worker; the worker is
+    killed mid-sweep, a new one joins, and every task ends with exactly one row."""
+    runs = _runs(tmp_path, n=2)
+    grid = _grid(tmp_path, 'reference = "truth"\n[grid]\ndeclination_deg = [0.0, 2.0, 4.0, 6.0, 8.0, 10.0]\n'
+                           "sigma_mag_rad = [0.02, 0.05]\n")  # 12 points x 2 runs = 24 tasks
+    port = _free_port()
+    addr = f"tcp://127.0.0.1:{port}"
+    procs = [_start(["scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+                    tmp_path / "scheduler.log")]
+    worker_args = ["worker", addr, "--nthreads", "1", "--nworkers", "1", "--no-dashboard",
+                   "--local-directory", str(tmp_path / "dask-worker")]
+    tune = None
+    try:
+        procs.append(_start(worker_args, tmp_path / "worker1.log"))
+        out = tmp_path / "out"
+        tune = subprocess.Popen([EXE, "--quiet", "tune", *runs, "--grid", str(grid), "--out", str(out),
+                                 "--scheduler", addr], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        _wait_for(lambda: _lines(out / "results.jsonl") >= 3, 120, "the first results")
+        before = _lines(out / "results.jsonl")
+        _stop(procs[1])  # the worker dies mid-sweep
+        assert before < 24, "the sweep finished before the worker could be killed"
+        procs.append(_start(worker_args, tmp_path / "worker2.log"))
+        stdout, stderr = tune.communicate(timeout=300)
+        assert tune.returncode == 0, stderr
+        rows = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
+        keys = [r["key"] for r in rows]
+        assert len(keys) == 24 and len(set(keys)) == 24  # nothing lost, nothing twice
+        df = pd.read_csv(out / "results.csv")
+        assert len(df) == 24 and df["key"].is_unique
+        assert "24 tasks (24 run now" in stdout
+    finally:
+        if tune is not None and tune.poll() is None:
+            tune.kill()
+        for p in procs:
+            _stop(p)
+
+
+def test_resume_skips_finished_tasks(tmp_path: Path, capsys):
+    runs = _runs(tmp_path, n=1)
+    grid = _grid(tmp_path, 'reference = "truth"\n[grid]\ndeclination_deg = [0.0, 5.0, 7.5, 10.0]\n')
+    out = tmp_path / "out"
+    args = ["--quiet", "tune", *runs, "--grid", str(grid), "--out", str(out), "--workers", "1"]
+    assert main(args) == 0
+    full = pd.read_csv(out / "results.csv")
+    log = out / "results.jsonl"
+    lines = log.read_text().splitlines()
+    log.write_text("\n".join(lines[:2]) + "\n" + lines[2][:20])  # two rows kept, a third cut mid-line
+    capsys.readouterr()
+    assert main(args) == 2  # results there: refused without --resume
+    assert "give --resume" in capsys.readouterr().err
+    assert main([*args, "--resume"]) == 0
+    assert "4 tasks (2 run now, 2 from earlier results)" in capsys.readouterr().out
+    again = pd.read_csv(out / "results.csv")
+    pd.testing.assert_frame_equal(full.drop(columns=["seconds"]), again.drop(columns=["seconds"]))
