@@ -478,7 +478,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     write_outputs(scored, report, extra_md=_demo_calibration_md(cal, result, plots, report))
     print(text_table(scored))
     print(f"demo: wrote {report} (report.md, report.html, metrics.json, plots, recording.rrd, evo zip); "
-          "the EKF is the simulator's degraded truth until the EKF replay exists.")
+          "the EKF is the seed paper's filter replayed on the simulated data (ahrsref replay).")
     return 0
 
 
