@@ -178,7 +178,7 @@ def tune_plot(df: Any, names: list[str], path: Path) -> Path:
     names = names[:2] or []
     fig, axes = plt.subplots(1, max(1, len(names)), figsize=(5.5 * max(1, len(names)), 4), squeeze=False)
     for a, n in zip(axes[0], names, strict=False):
-        g = df.groupby(f"param.{n}")["score"]
+        g = df.groupby(n)["score"]
         x = np.asarray(g.mean().index, dtype=float)
         a.plot(x, g.mean().to_numpy(), "o-", label="mean over runs and other parameters")
         a.plot(x, g.min().to_numpy(), "v--", label="best")

@@ -152,7 +152,7 @@ def run_task(task: dict[str, Any]) -> dict[str, Any]:
     run.attitude["_tune"] = res.table()
     sc = score(run, "_tune", task["reference"])
     row: dict[str, Any] = {"key": task["key"], "run": run.name, "run_dir": str(run_dir), "point": task["point"]}
-    row.update({f"param.{k}": v for k, v in task["params"].items()})
+    row.update(task["params"])  # a column per parameter, named as the parameter (DESIGN.md)
     for axis, st in sc.stats.items():
         for stat in ("rms", "max_abs", "mean"):
             row[f"{axis}_{stat}"] = st[stat]
@@ -255,11 +255,11 @@ def summarise(rows: list[dict[str, Any]], names: list[str]) -> dict[str, Any]:
 
     def params_of(point: int) -> dict[str, Any]:
         r = df[df["point"] == point].iloc[0]
-        return {n: _json_safe(r[f"param.{n}"]) for n in names if f"param.{n}" in r}
+        return {n: _json_safe(r[n]) for n in names if n in r}
 
     importance = {}
     for n in names:
-        col = f"param.{n}"
+        col = n
         if col in df and df[col].nunique() > 1:
             importance[n] = float(df.groupby(col)["score"].mean().std())
     return {"tasks": len(df), "points": int(per_point.shape[0]), "runs": int(df["run_dir"].nunique()),
