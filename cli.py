@@ -147,6 +147,9 @@ def cmd_smooth(args: argparse.Namespace) -> int:
     return 0
 
 
+#: Attitude tables that replay never overwrites: data, or another command's output.
+PROTECTED_TABLES = ("truth", "reference", "smoothed", "ekf")
+
 #: The files `calibrate` puts in its plots folder; a folder holding anything else is not replaced.
 CALIBRATION_PLOTS = ("mag_horizontal.png", "mag_sphere.png", "mag_norm_hist.png")
 
@@ -389,6 +392,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
     run_dir = Path(args.run)
     name = check_name(args.name, "attitude")
+    if name in PROTECTED_TABLES:
+        raise InputError(f"--name {name}: the run's own {name} table (expected another name, e.g. replay)")
     params = load_params(args.params)
     run = read_run(run_dir)
     cal_path = Path(args.calibration) if args.calibration else run_dir / "calibration.json"
@@ -406,23 +411,41 @@ def cmd_tune(args: argparse.Namespace) -> int:
 
     import pandas as pd
 
-    from ahrsref.datasets.run import read_attitude, read_meta
+    from ahrsref.datasets.run import read_attitude, read_run
     from ahrsref.eval.plots import tune_plot
     from ahrsref.filters.tune import build_tasks, load_grid, summarise, sweep
+    from ahrsref.smoother.calibration_input import load_calibration
 
+    if args.workers is not None and args.workers < 1:
+        raise InputError(f"--workers {args.workers}: expected at least 1")
     grid = load_grid(args.grid)
     reference = args.reference or grid.reference or "smoothed"
-    for r in args.runs:  # every run and its reference checked before any work is sent out
-        read_meta(Path(r))
-        read_attitude(Path(r), reference)
     out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"--out {out}: exists and is not a folder")
+    for a in (out, *out.parents):
+        if a.exists() and not a.is_dir():
+            raise InputError(f"--out {out}: {a} is a file, expected a folder")
+    o = out.resolve()
+    for r in args.runs:  # every run, its calibration and its reference checked before any work is sent out
+        rd = Path(r).resolve()
+        if o == rd or rd in o.parents:
+            raise InputError(f"--out {out}: inside the run folder {r} (expected a folder of its own)")
+        run = read_run(Path(r))
+        if run.mag is None:
+            raise InputError(f"{r}/mag.parquet: not found (the EKF needs a magnetometer for its heading)")
+        read_attitude(Path(r), reference)
+        if (Path(r) / "calibration.json").is_file():
+            load_calibration(Path(r) / "calibration.json")
     tasks = build_tasks(args.runs, grid, reference)
-    rows, ran = sweep(tasks, out, scheduler=args.scheduler, resume=args.resume, workers=args.workers)
+    print(f"tune: {len(tasks)} tasks ({len(grid.points)} points x {len(args.runs)} runs)", file=sys.stderr)
+    rows, ran = sweep(tasks, out, scheduler=args.scheduler, resume=args.resume, workers=args.workers,
+                      fingerprint=grid.fingerprint(args.runs, reference))
     if len(rows) != len(tasks):
         raise AhrsrefError(f"tune: {len(tasks) - len(rows)} of {len(tasks)} tasks gave no result")
     df = pd.DataFrame(rows).sort_values(["run_dir", "point"]).reset_index(drop=True)
+    failed = df[df["error"].fillna("").astype(str) != ""] if "error" in df else df.iloc[:0]
+    if len(failed):
+        print(f"tune: {len(failed)} of {len(df)} tasks failed (score inf); the first: {failed['error'].iloc[0]}",
+              file=sys.stderr)
     df.to_parquet(out / "results.parquet", index=False)
     df.to_csv(out / "results.csv", index=False)
     summary = summarise(rows, grid.names)

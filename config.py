@@ -21,6 +21,8 @@ def read_toml(path: str | os.PathLike[str], what: str) -> dict[str, Any]:
         return tomllib.loads(src.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise InputError(f"{src}: {what} file not found") from None
+    except OSError as exc:  # a folder, no permission
+        raise InputError(f"{src}: cannot read the {what} file ({exc.strerror or exc})") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise InputError(f"{src}: not valid TOML ({exc})") from None
 
@@ -32,6 +34,8 @@ def read_json_object(path: str | os.PathLike[str], what: str) -> dict[str, Any]:
         data = json.loads(src.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise InputError(f"{src}: {what} file not found") from None
+    except OSError as exc:
+        raise InputError(f"{src}: cannot read the {what} file ({exc.strerror or exc})") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise InputError(f"{src}: not valid JSON ({exc})") from None
     if not isinstance(data, dict):

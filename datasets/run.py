@@ -104,8 +104,9 @@ class Run:
 
 def check_name(name: str, kind: str) -> str:
     """A table name usable as a file name (letters, digits, ``_ . -``)."""
-    if not _NAME_RE.match(name):
-        raise InputError(f"{kind} name {name!r} is not usable as a file name (letters, digits, _ . -)")
+    if not _NAME_RE.match(name) or len(name) > 100:
+        raise InputError(f"{kind} name {name[:40]!r}{'...' if len(name) > 40 else ''} is not usable as a file "
+                         "name (letters, digits, _ . -; at most 100)")
     return name
 
 
@@ -222,6 +223,7 @@ def write_attitude(run_dir: str | os.PathLike[str], name: str, df: pd.DataFrame)
     os.close(fd)
     try:
         _write_table(df, Path(tmp))
+        os.chmod(tmp, 0o644)  # as the run's other tables, not mkstemp's 0600
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

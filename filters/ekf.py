@@ -21,7 +21,8 @@ A multiplicative EKF (the "MEKF" of attitude estimation):
 * heading update from the magnetometer: the azimuth of the field rotated into
   NED by the current attitude, against magnetic north (``declination_deg``),
   with H = e_z^T R (a heading-only row: field errors do not reach roll and
-  pitch); innovations beyond ``mag_gate_sigmas`` are skipped (disturbances).
+  pitch); innovations beyond ``mag_gate_sigmas`` are skipped (disturbances),
+  unless 200 in a row were (then the filter, not the field, is wrong).
 
 The inner loop is compiled with numba (`_run`), so a replay runs at well over
 200k samples/s on one core (benchmarks/ekf_speed.py).
@@ -32,6 +33,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -40,7 +42,7 @@ import numpy as np
 from numba import njit
 
 from ahrsref.config import read_toml
-from ahrsref.errors import InputError
+from ahrsref.errors import AhrsrefWarning, InputError
 from ahrsref.geometry import G0_M_S2
 
 
@@ -64,7 +66,9 @@ class EkfParams:
         use_speed: remove the centripetal term with a known forward speed. Default True.
         sigma_mag_rad: sigma of the magnetometer heading [rad]. Default 0.05.
         mag_update_every: use every n-th magnetometer sample. Default 1.
-        mag_gate_sigmas: skip heading innovations beyond this many sigmas. Default 5.
+        mag_gate_sigmas: skip heading innovations beyond this many sigmas (after
+            `MAG_REACQUIRE` = 200 in a row the next one is taken: a filter whose
+            heading sigma collapsed would otherwise never recover). Default 5.
         declination_deg: magnetic declination [deg] (magnetic north east of true);
             NaN takes meta.magnetic.declination_deg (0 without it). Default NaN.
         init_s: seconds of data averaged for the initial TRIAD attitude. Default 1.
@@ -88,8 +92,16 @@ class EkfParams:
     init_s: float = 1.0
 
 
-#: Fields that may be 0 or negative.
-_SIGNED = {"declination_deg"}
+#: The physical range each field must lie in (outside it the filter divides by ~0 or
+#: never moves); declination in degrees either way.
+RANGES: dict[str, tuple[float, float]] = {
+    "gyro_noise_rad_s_rthz": (1e-7, 1.0), "gyro_bias_rw_rad_s_rts": (1e-10, 1e-1),
+    "initial_bias_sigma_rad_s": (1e-7, 1.0), "initial_attitude_sigma_rad": (1e-5, 4.0),
+    "sigma_accel_rad": (3e-3, 10.0), "accel_update_every": (1, 1000), "gslave_accel_m_s2": (1e-3, 100.0),
+    "gslave_rate_rad_s": (1e-5, 100.0), "gslave_factor": (1.0, 1e6), "sigma_mag_rad": (5e-3, 10.0),
+    "mag_update_every": (1, 1000), "mag_gate_sigmas": (1.0, 1e6), "declination_deg": (-180.0, 180.0),
+    "init_s": (1e-3, 600.0),
+}
 
 
 def check_params(values: dict[str, Any], src: str) -> EkfParams:
@@ -106,12 +118,17 @@ def check_params(values: dict[str, Any], src: str) -> EkfParams:
                 raise InputError(f"{src}: {key} = {val!r}, expected true or false")
         elif isinstance(val, bool) or not isinstance(val, int | float):
             raise InputError(f"{src}: {key} = {val!r}, expected a number")
-        elif key not in _SIGNED and not (math.isfinite(val) and val > 0):
-            raise InputError(f"{src}: {key} = {val!r}, expected a positive number")
-        elif isinstance(d, int) and not isinstance(d, bool):
-            if int(val) != val:
-                raise InputError(f"{src}: {key} = {val!r}, expected a whole number")
-            val = int(val)
+        elif key == "declination_deg" and isinstance(val, float) and math.isnan(val):
+            pass  # NaN: take meta's
+        else:
+            lo, hi = RANGES[key]
+            if not (math.isfinite(val) and lo <= val <= hi):
+                what = "a positive number" if val <= 0 and lo > 0 else f"a value in [{lo:g}, {hi:g}]"
+                raise InputError(f"{src}: {key} = {val!r}, expected {what}")
+            if isinstance(d, int):
+                if int(val) != val:
+                    raise InputError(f"{src}: {key} = {val!r}, expected a whole number")
+                val = int(val)
         out[key] = val
     return dataclasses.replace(default, **out)
 
@@ -123,12 +140,16 @@ def load_params(path: str | os.PathLike[str] | None) -> EkfParams:
     return check_params(read_toml(Path(path), "EKF parameters"), str(path))
 
 
+#: Heading innovations rejected in a row after which the next is taken anyway.
+MAG_REACQUIRE = 200
+
+
 @njit(cache=True)
 def _run(gyro: np.ndarray, f_b: np.ndarray, mag: np.ndarray, mag_ok: np.ndarray, dt: np.ndarray,
          speed: np.ndarray, speed_rate: np.ndarray, q0: np.ndarray, b0: np.ndarray, p: np.ndarray,
          g0: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover - compiled
     """The filter loop (see the module docs), written out in scalars and small
-    preallocated arrays: no allocation per sample. ``p`` packs the parameters:
+    preallocated arrays: no allocation per sample; covariance updates in Joseph form. ``p`` packs the parameters:
     [N_g, K_b, sig_b0, sig_att0, sig_acc, acc_every, gslave, gs_acc, gs_rate, gs_factor,
     sig_mag, mag_every, gate, decl_rad]."""
     n = gyro.shape[0]
@@ -154,6 +175,11 @@ def _run(gyro: np.ndarray, f_b: np.ndarray, mag: np.ndarray, mag_ok: np.ndarray,
     acc_every, mag_every = int(p[5]), int(p[11])
     cos_d, sin_d = math.cos(p[13]), math.sin(p[13])
     rr = np.zeros((3, 3))
+    kh = np.zeros((6, 6))
+    kk = np.zeros((6, 6))
+    a6 = np.zeros((6, 6))
+    t6 = np.zeros((6, 6))
+    rejected = 0
     for k in range(n):
         q_out[k, 0], q_out[k, 1], q_out[k, 2], q_out[k, 3] = q[0], q[1], q[2], q[3]
         b_out[k, 0], b_out[k, 1], b_out[k, 2] = b[0], b[1], b[2]
@@ -202,11 +228,12 @@ def _run(gyro: np.ndarray, f_b: np.ndarray, mag: np.ndarray, mag_ok: np.ndarray,
                             acc += pht[r, j] * si[j, c]
                         kg[r, c] = acc
                     dx[r] = kg[r, 0] * nu0 + kg[r, 1] * nu1 + kg[r, 2] * nu2
-                for r in range(6):  # P -= K (P H^T)^T, kept symmetric
-                    for c in range(r, 6):
-                        v = pm[r, c] - (kg[r, 0] * pht[c, 0] + kg[r, 1] * pht[c, 1] + kg[r, 2] * pht[c, 2])
-                        pm[r, c] = v
-                        pm[c, r] = v
+                s2 = sig * sig
+                for r in range(6):  # Joseph form: P = (I - KH) P (I - KH)^T + K R K^T
+                    for c in range(6):
+                        kh[r, c] = (kg[r, 0] * hm[0, c] + kg[r, 1] * hm[1, c] + kg[r, 2] * hm[2, c]) if c < 3 else 0.0
+                        kk[r, c] = s2 * (kg[r, 0] * kg[c, 0] + kg[r, 1] * kg[c, 1] + kg[r, 2] * kg[c, 2])
+                _joseph(pm, kh, kk, a6, t6)
                 _inject(q, b, dx)
                 _rot(q, rr)
         # --- heading update
@@ -220,16 +247,24 @@ def _run(gyro: np.ndarray, f_b: np.ndarray, mag: np.ndarray, mag_ok: np.ndarray,
                 for r in range(6):
                     pht[r, 0] = pm[r, 0] * h0 + pm[r, 1] * h1 + pm[r, 2] * h2
                 s1 = h0 * pht[0, 0] + h1 * pht[1, 0] + h2 * pht[2, 0] + p[10] * p[10]
-                if az * az <= p[12] * p[12] * s1:
+                # gated (a disturbance); but after MAG_REACQUIRE rejections in a row the
+                # filter, not the field, is wrong (a collapsed sigma): take it again
+                if az * az <= p[12] * p[12] * s1 or rejected >= MAG_REACQUIRE:
+                    rejected = 0
                     for r in range(6):
                         dx[r] = -pht[r, 0] / s1 * az
+                    s2 = p[10] * p[10]
                     for r in range(6):
-                        for c in range(r, 6):
-                            v = pm[r, c] - pht[r, 0] * pht[c, 0] / s1
-                            pm[r, c] = v
-                            pm[c, r] = v
+                        kr = pht[r, 0] / s1
+                        for c in range(6):
+                            hc = (h0, h1, h2)[c] if c < 3 else 0.0
+                            kh[r, c] = kr * hc
+                            kk[r, c] = s2 * kr * pht[c, 0] / s1
+                    _joseph(pm, kh, kk, a6, t6)
                     _inject(q, b, dx)
                     wx, wy, wz = gyro[k, 0] - b[0], gyro[k, 1] - b[1], gyro[k, 2] - b[2]
+                else:
+                    rejected += 1
         # --- propagate over [t_k, t_k+1]
         h = dt[k]
         ang = math.sqrt(wx * wx + wy * wy + wz * wz) * h
@@ -277,6 +312,29 @@ def _run(gyro: np.ndarray, f_b: np.ndarray, mag: np.ndarray, mag_ok: np.ndarray,
             pm[i, i] += n_g2 * h
             pm[i + 3, i + 3] += k_b2 * h
     return q_out, b_out, s_out
+
+
+@njit(cache=True)
+def _joseph(pm: np.ndarray, kh: np.ndarray, kk: np.ndarray, a6: np.ndarray,
+            t6: np.ndarray) -> None:  # pragma: no cover - compiled
+    """pm <- (I - kh) pm (I - kh)^T + kk, symmetric (keeps P positive under tight sigmas)."""
+    for r in range(6):
+        for c in range(6):
+            a6[r, c] = (1.0 if r == c else 0.0) - kh[r, c]
+    for r in range(6):
+        for c in range(6):
+            acc = 0.0
+            for j in range(6):
+                acc += a6[r, j] * pm[j, c]
+            t6[r, c] = acc
+    for r in range(6):
+        for c in range(r, 6):
+            acc = 0.0
+            for j in range(6):
+                acc += t6[r, j] * a6[c, j]
+            v = acc + 0.5 * (kk[r, c] + kk[c, r])
+            pm[r, c] = v
+            pm[c, r] = v
 
 
 @njit(cache=True)
@@ -372,19 +430,37 @@ def replay(run: Any, params: EkfParams | None = None, calibration: dict[str, Any
     f_b = np.ascontiguousarray(run.f_b_m_s2, dtype=np.float64)
     mag, covered = calibrated_mag(run, calibration)
     dt = sample_intervals(t)
-    speed, speed_rate = _speed(run, t) if p.use_speed else (np.zeros(t.size), np.zeros(t.size))
+    forward_x = run.meta.get("body_frame", "FRD") in ("FRD", "FLU")
+    if p.use_speed and not forward_x and _speed(run, t)[0].any():
+        warnings.warn(f"{run.name}: body frame {run.meta.get('body_frame')!r} has no known forward axis: the "
+                      "speed correction is not applied", AhrsrefWarning, stacklevel=2)
+    speed, speed_rate = _speed(run, t) if p.use_speed and forward_x else (np.zeros(t.size), np.zeros(t.size))
+    bias0 = np.zeros(3)
+    if calibration and "gyro_bias_rad_s" in calibration:
+        bias0 = np.asarray(calibration["gyro_bias_rad_s"], dtype=np.float64)
     decl = p.declination_deg
     if not math.isfinite(decl):
         decl = float((run.meta.get("magnetic") or {}).get("declination_deg", 0.0))
     n0 = max(1, int(np.searchsorted(t, t[0] + p.init_s)))
-    r0 = _triad(-f_b[:n0].mean(axis=0), mag[:n0].mean(axis=0), math.radians(decl))
+    att_sigma = p.initial_attitude_sigma_rad
+    if covered[:n0].any():
+        m0 = mag[:n0][covered[:n0]].mean(axis=0)
+    else:
+        # no field yet: level from gravity, heading unknown (a wide sigma lets the
+        # first heading update set it) rather than a field extrapolated from later
+        m0 = np.cross(np.cross(-f_b[:n0].mean(axis=0), [1.0, 0.0, 0.0]), -f_b[:n0].mean(axis=0))
+        att_sigma = max(att_sigma, 2.0)
+    r0 = _triad(-f_b[:n0].mean(axis=0), m0, math.radians(decl))
     from ahrsref.geometry import matrix_to_quat
 
     q0 = matrix_to_quat(r0)
     packed = np.array([p.gyro_noise_rad_s_rthz, p.gyro_bias_rw_rad_s_rts, p.initial_bias_sigma_rad_s,
-                       p.initial_attitude_sigma_rad, p.sigma_accel_rad, float(p.accel_update_every),
+                       att_sigma, p.sigma_accel_rad, float(p.accel_update_every),
                        1.0 if p.gslave else 0.0, p.gslave_accel_m_s2, p.gslave_rate_rad_s, p.gslave_factor,
                        p.sigma_mag_rad, float(p.mag_update_every), p.mag_gate_sigmas, math.radians(decl)])
     q, b, s = _run(gyro, f_b, np.ascontiguousarray(mag), covered.astype(np.bool_), dt, speed, speed_rate,
-                   np.asarray(q0, dtype=np.float64), np.zeros(3), packed, G0_M_S2)
+                   np.asarray(q0, dtype=np.float64), bias0, packed, G0_M_S2)
+    if not (np.isfinite(q).all() and np.isfinite(s).all()):
+        raise InputError(f"{run.name}: the EKF diverged with these parameters (non-finite attitude from sample "
+                         f"{int(np.argmax(~np.isfinite(q).all(axis=1)))}); expected sigmas nearer the sensor's")
     return ReplayResult(t_s=t, q_nb_wxyz=q, sigma_rad=s, gyro_bias_rad_s=b)

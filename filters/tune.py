@@ -48,9 +48,18 @@ import numpy as np
 
 from ahrsref.config import read_toml
 from ahrsref.errors import InputError
-from ahrsref.filters.ekf import check_params
+from ahrsref.filters.ekf import EkfParams, check_params
 
 OBJECTIVES = ("spec", "total_rms")
+#: Most points one grid or random search may have, and most tasks (points x runs) a sweep takes.
+MAX_POINTS = 100_000
+MAX_TASKS = 100_000
+
+
+def _no_overlap(src: Path, fixed: dict[str, Any], names: list[str]) -> None:
+    both = sorted(set(fixed) & set(names))
+    if both:
+        raise InputError(f"{src}: {both[0]} is both in [fixed] and swept (expected one place)")
 
 
 @dataclass
@@ -61,6 +70,12 @@ class Grid:
     names: list[str]
     reference: str | None
     objective: str
+
+    def fingerprint(self, runs: list[str], reference: str) -> str:
+        """What a resumed sweep must share with the first one."""
+        blob = json.dumps({"points": self.points, "objective": self.objective, "reference": reference,
+                           "runs": sorted(str(Path(r).resolve()) for r in runs)}, sort_keys=True)
+        return hashlib.sha1(blob.encode()).hexdigest()
 
 
 def load_grid(path: str | os.PathLike[str]) -> Grid:
@@ -91,16 +106,39 @@ def load_grid(path: str | os.PathLike[str]) -> Grid:
         for name in names:
             if not isinstance(grid[name], list) or not grid[name]:
                 raise InputError(f"{src}: grid.{name} = {grid[name]!r}, expected a non-empty list of values")
+        n_points = math.prod(len(grid[n]) for n in names)
+        if n_points > MAX_POINTS:
+            raise InputError(f"{src}: the grid has {n_points} points, at most {MAX_POINTS} are taken")
+        _no_overlap(src, fixed, names)
         for combo in itertools.product(*(grid[n] for n in names)):
             points.append({**fixed, **dict(zip(names, combo, strict=True))})
+        seen = {json.dumps(p_, sort_keys=True) for p_ in points}
+        if len(seen) != len(points):
+            raise InputError(f"{src}: the grid repeats a value (two points would be the same)")
     else:
         rnd = spec["random"]
+        if not isinstance(rnd, dict):
+            raise InputError(f"{src}: [random] must be a table with points, seed and [random.ranges]")
+        extra = set(rnd) - {"points", "seed", "ranges"}
+        if extra:
+            raise InputError(f"{src}: unknown key random.{sorted(extra)[0]} (expected points, seed, ranges)")
         n_pts, seed, ranges = rnd.get("points"), rnd.get("seed", 0), rnd.get("ranges")
-        if not isinstance(n_pts, int) or isinstance(n_pts, bool) or n_pts < 1:
-            raise InputError(f"{src}: random.points = {n_pts!r}, expected a whole number >= 1")
+        if not isinstance(n_pts, int) or isinstance(n_pts, bool) or not 1 <= n_pts <= MAX_POINTS:
+            raise InputError(f"{src}: random.points = {n_pts!r}, expected a whole number from 1 to {MAX_POINTS}")
+        if not isinstance(seed, int) or isinstance(seed, bool):
+            raise InputError(f"{src}: random.seed = {seed!r}, expected a whole number")
         if not isinstance(ranges, dict) or not ranges:
             raise InputError(f"{src}: [random.ranges] must give [low, high] for at least one parameter")
-        rng = np.random.default_rng(seed if isinstance(seed, int) else 0)
+        defaults = EkfParams()
+        for name in ranges:
+            d = getattr(defaults, name, None)
+            if d is None:
+                check_params({name: 1.0}, str(src))  # names the unknown parameter
+            if isinstance(d, bool | int):
+                raise InputError(f"{src}: random.ranges.{name}: a whole-number or true/false parameter cannot be "
+                                 "drawn at random (put it in [grid] or [fixed])")
+        _no_overlap(src, fixed, list(ranges))
+        rng = np.random.default_rng(seed)
         names = list(ranges)
         draws: dict[str, np.ndarray] = {}
         for name, rg in ranges.items():
@@ -112,6 +150,8 @@ def load_grid(path: str | os.PathLike[str]) -> Grid:
                 raise InputError(f"{src}: random.ranges.{name} = {rg!r}, expected [low, high] with low < high "
                                  "(or {log = [low, high]} with 0 < low)")
             lo, hi = float(lo_hi[0]), float(lo_hi[1])
+            for end in (lo, hi):  # both ends within the parameter's physical range
+                check_params({name: end}, f"{src}: random.ranges.{name}")
             u = rng.uniform(0.0, 1.0, n_pts)
             draws[name] = np.exp(np.log(lo) + u * (np.log(hi) - np.log(lo))) if log else lo + u * (hi - lo)
         for i in range(n_pts):
@@ -122,9 +162,11 @@ def load_grid(path: str | os.PathLike[str]) -> Grid:
 
 
 def task_key(run_dir: str, params: dict[str, Any], reference: str, objective: str) -> str:
-    """A stable key of a task (its inputs), for Dask and for resuming."""
+    """A stable key of a task (its inputs, the run's calibration.json included), for Dask and for resuming."""
+    cal = Path(run_dir) / "calibration.json"
+    cal_hash = hashlib.sha1(cal.read_bytes()).hexdigest() if cal.is_file() else ""
     blob = json.dumps({"run": str(Path(run_dir).resolve()), "params": params, "reference": reference,
-                       "objective": objective}, sort_keys=True)
+                       "objective": objective, "calibration": cal_hash}, sort_keys=True)
     return "tune-" + hashlib.sha1(blob.encode()).hexdigest()[:20]
 
 
@@ -138,34 +180,54 @@ def objective_value(stats: dict[str, Any], objective: str, roll_pitch_limit: flo
 
 def run_task(task: dict[str, Any]) -> dict[str, Any]:
     """Replay and score one (run, point): the row of the results table."""
+    import warnings
+
     from ahrsref.datasets.run import read_run
+    from ahrsref.errors import AhrsrefError, AhrsrefWarning
     from ahrsref.eval.score import score
     from ahrsref.filters.ekf import replay
     from ahrsref.smoother.calibration_input import load_calibration
 
     t0 = time.perf_counter()
     run_dir = Path(task["run"])
-    run = read_run(run_dir)
-    cal_path = run_dir / "calibration.json"
-    cal = load_calibration(cal_path) if cal_path.is_file() else None
-    res = replay(run, check_params(task["params"], "grid"), cal)
-    run.attitude["_tune"] = res.table()
-    sc = score(run, "_tune", task["reference"])
-    row: dict[str, Any] = {"key": task["key"], "run": run.name, "run_dir": str(run_dir), "point": task["point"]}
+    row: dict[str, Any] = {"key": task["key"], "run": run_dir.name, "run_dir": str(run_dir),
+                           "point": task["point"]}
     row.update(task["params"])  # a column per parameter, named as the parameter (DESIGN.md)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", AhrsrefWarning)  # the parent checked the runs already
+            run = read_run(run_dir)
+            cal_path = run_dir / "calibration.json"
+            cal = load_calibration(cal_path) if cal_path.is_file() else None
+            res = replay(run, check_params(task["params"], "grid"), cal)
+            run.attitude["_tune"] = res.table()
+            sc = score(run, "_tune", task["reference"])
+    except AhrsrefError as exc:  # a point where the filter fails is a result, not the end of the sweep
+        row.update({"samples": 0, "spec_pass": False, "score": math.inf, "error": str(exc),
+                    "seconds": time.perf_counter() - t0})
+        return row
     for axis, st in sc.stats.items():
         for stat in ("rms", "max_abs", "mean"):
             row[f"{axis}_{stat}"] = st[stat]
     row["samples"] = sc.samples
     row["spec_pass"] = sc.passed
-    row["score"] = objective_value(sc.stats, task["objective"])
+    # a point that left samples unscored (diverged, NaN) cannot win
+    row["score"] = objective_value(sc.stats, task["objective"]) if sc.samples >= 0.99 * len(sc.t_s) else math.inf
+    row["error"] = ""
     row["seconds"] = time.perf_counter() - t0
     return row
 
 
 def build_tasks(runs: list[str], grid: Grid, reference: str) -> list[dict[str, Any]]:
+    """One task per (run, point); run paths made absolute (workers may start elsewhere)."""
+    resolved = [str(Path(r).resolve()) for r in runs]
+    if len(set(resolved)) != len(resolved):
+        raise InputError("tune: a run is given twice")
+    if len(resolved) * len(grid.points) > MAX_TASKS:
+        raise InputError(f"tune: {len(resolved)} runs x {len(grid.points)} points = "
+                         f"{len(resolved) * len(grid.points)} tasks, at most {MAX_TASKS} are taken")
     tasks = []
-    for run_dir in runs:
+    for run_dir in resolved:
         for i, pt in enumerate(grid.points):
             tasks.append({"run": str(run_dir), "point": i, "params": pt, "reference": reference,
                           "objective": grid.objective, "key": task_key(str(run_dir), pt, reference, grid.objective)})
@@ -182,50 +244,77 @@ def read_done(path: Path) -> dict[str, dict[str, Any]]:
             row = json.loads(line)
         except json.JSONDecodeError:
             continue
-        if isinstance(row, dict) and "key" in row:
+        if isinstance(row, dict) and {"key", "run_dir", "point", "score"} <= set(row):
             done[row["key"]] = row
     return done
 
 
 def sweep(tasks: list[dict[str, Any]], out_dir: Path, scheduler: str | None = None, resume: bool = False,
-          workers: int | None = None, on_row: Any = None) -> tuple[list[dict[str, Any]], int]:
+          workers: int | None = None, on_row: Any = None,
+          fingerprint: str | None = None) -> tuple[list[dict[str, Any]], int]:
     """Run ``tasks`` on Dask, appending each row to ``out_dir/results.jsonl`` as it
     arrives. Returns (all rows, how many tasks ran now)."""
+    import logging
+
     from distributed import Client, LocalCluster, as_completed
 
     from ahrsref.progress import progress
 
-    out_dir.mkdir(parents=True, exist_ok=True)
     log = out_dir / "results.jsonl"
+    stamp = out_dir / "sweep.json"
     if log.exists() and not resume:
         raise InputError(f"{out_dir}: holds results of a sweep (results.jsonl); give --resume to go on with it, "
                          "or another --out")
+    if resume and stamp.is_file() and fingerprint and \
+            json.loads(stamp.read_text(encoding="utf-8")).get("fingerprint") != fingerprint:
+        raise InputError(f"{out_dir}: its results are of another sweep (other runs, grid, reference or "
+                         "objective); resume only the same sweep, or give another --out")
     done = read_done(log) if resume else {}
-    if resume and log.exists():  # keep the valid rows only: a line cut by an interruption goes
-        log.write_text("".join(json.dumps(r) + "\n" for r in done.values()), encoding="utf-8")
+    if workers is not None and workers < 1:
+        raise InputError(f"--workers {workers}: expected at least 1")
     todo = [t for t in tasks if t["key"] not in done]
     cluster = None
-    if scheduler:
-        sched = Path(scheduler)
-        client = Client(scheduler_file=str(sched)) if sched.is_file() else Client(scheduler, timeout="20s")
-    else:
-        cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
-                               processes=True, dashboard_address=None)
-        client = Client(cluster)
+    quiet = {"distributed", "distributed.worker", "distributed.scheduler", "distributed.nanny",
+             "distributed.core", "distributed.comm", "distributed.client"}
+    for name in quiet:
+        logging.getLogger(name).setLevel(logging.CRITICAL)
     try:
-        with log.open("a", encoding="utf-8") as fh:
-            futures = [client.submit(run_task, t, key=t["key"], pure=True, retries=3) for t in todo]
-            bar = progress(as_completed(futures), "tune", total=len(futures), unit="task")
+        if scheduler:
+            sched = Path(scheduler)
+            client = Client(scheduler_file=str(sched), timeout="20s") if sched.is_file() else \
+                Client(scheduler, timeout="20s")
+        else:
+            cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+                                   processes=True, dashboard_address=":0", silence_logs=logging.CRITICAL)
+            client = Client(cluster)
+    except (OSError, ValueError, TypeError, KeyError, AssertionError, TimeoutError) as exc:
+        raise InputError(f"--scheduler {scheduler}: cannot reach a Dask scheduler there "
+                         f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})") from None
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if fingerprint:
+        stamp.write_text(json.dumps({"fingerprint": fingerprint}) + "\n", encoding="utf-8")
+    if resume and log.exists():  # keep the valid rows only: a line cut by an interruption goes
+        log.write_text("".join(json.dumps(r) + "\n" for r in done.values()), encoding="utf-8")
+    try:
+        futures = [client.submit(run_task, t, key=t["key"], pure=True, retries=3) for t in todo]
+        bar = progress(as_completed(futures), "tune", total=len(futures), unit="task")
+        fh = None
+        try:
             for fut in bar:
                 row = fut.result()
                 if row["key"] in done:
                     continue
                 done[row["key"]] = row
+                if fh is None:
+                    fh = log.open("a", encoding="utf-8")
                 fh.write(json.dumps(_json_safe(row)) + "\n")
                 fh.flush()
                 os.fsync(fh.fileno())
                 if on_row is not None:
                     on_row(row)
+        finally:
+            if fh is not None:
+                fh.close()
     finally:
         client.close()
         if cluster is not None:
@@ -250,8 +339,13 @@ def summarise(rows: list[dict[str, Any]], names: list[str]) -> dict[str, Any]:
 
     df = pd.DataFrame(rows)
     per_point = df.groupby("point")["score"].agg(["mean", "max", "count"]).reset_index()
-    best_mean = per_point.iloc[int(np.argmin(per_point["mean"].to_numpy()))]
-    best_worst = per_point.iloc[int(np.argmin(per_point["max"].to_numpy()))]
+    def best(col: str) -> Any:
+        vals = per_point[col].to_numpy(dtype=float)
+        vals = np.where(np.isfinite(vals), vals, np.inf)  # NaN (or failed) never wins
+        return per_point.iloc[int(np.argmin(vals))]
+
+    best_mean = best("mean")
+    best_worst = best("max")
 
     def params_of(point: int) -> dict[str, Any]:
         r = df[df["point"] == point].iloc[0]

@@ -70,3 +70,28 @@ def test_replay_command(tmp_path: Path, capsys):
         err = capsys.readouterr().err.strip()
         assert err.count("\n") == 0 and match in err, err
         assert not (run_dir / "attitude" / "x.parquet").exists()
+
+
+def test_replay_refuses_the_run_s_own_tables_and_unphysical_sigmas(tmp_path: Path, capsys):
+    run_dir = write_run(simulate("fms", seed=3, duration_s=20.0).run, tmp_path / "r")
+    before = (run_dir / "attitude" / "truth.parquet").read_bytes()
+    assert main(["--quiet", "replay", str(run_dir), "--name", "truth"]) == 2
+    assert "the run's own truth table" in capsys.readouterr().err
+    assert (run_dir / "attitude" / "truth.parquet").read_bytes() == before
+    (tmp_path / "p.toml").write_text("sigma_accel_rad = 1e-12\n")
+    assert main(["--quiet", "replay", str(run_dir), "--params", str(tmp_path / "p.toml")]) == 2
+    assert "expected a value in [0.003, 10]" in capsys.readouterr().err
+    assert main(["--quiet", "replay", str(run_dir), "--params", str(tmp_path)]) == 2  # a folder
+    assert "cannot read the EKF parameters file" in capsys.readouterr().err
+
+
+def test_late_magnetometer_heading_recovers():
+    """A field that starts at 100 s: the filter starts level with an open heading and
+    locks on when the field comes (it used to start from a field extrapolated back)."""
+    run = simulate("fms", seed=1, sample_ekf=False).run
+    run.mag = run.mag[run.mag["t"] >= 100.0].reset_index(drop=True)
+    with pytest.warns(Warning, match="covers"):
+        res = replay(run, calibration=_cal(run))
+    e = _err(run, res.q_nb_wxyz)
+    late = run.t_s > 120.0
+    assert np.sqrt(np.mean(e[late, 2] ** 2)) < 1.0

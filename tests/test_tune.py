@@ -38,9 +38,9 @@ def _runs(tmp_path: Path, n: int = 2, declination_deg: float = 7.0) -> list[str]
     return out
 
 
-def _grid(tmp_path: Path, text: str) -> Path:
-    (tmp_path / "g.toml").write_text(text)
-    return tmp_path / "g.toml"
+def _grid(tmp_path: Path, text: str, name: str = "g.toml") -> Path:
+    (tmp_path / name).write_text(text)
+    return tmp_path / name
 
 
 def test_grid_file(tmp_path: Path):
@@ -161,3 +161,44 @@ def test_resume_skips_finished_tasks(tmp_path: Path, capsys):
     assert "4 tasks (2 run now, 2 from earlier results)" in capsys.readouterr().out
     again = pd.read_csv(out / "results.csv")
     pd.testing.assert_frame_equal(full.drop(columns=["seconds"]), again.drop(columns=["seconds"]))
+
+
+def test_failures_are_rows_and_bad_sweeps_refused(tmp_path: Path, capsys):
+    """Fixes from review: a point that fails is a row (score inf), not the end of
+    the sweep; a run given twice, another sweep's results, a dead scheduler and
+    a bad --workers are refused with one line."""
+    runs = _runs(tmp_path, n=1)
+    out = tmp_path / "out"
+    grid = _grid(tmp_path, 'reference = "truth"\n[grid]\ndeclination_deg = [0.0, 7.5]\n')
+    (Path(runs[0]) / "attitude" / "truth.parquet").rename(Path(runs[0]) / "attitude" / "truth2.parquet")
+    bad = _grid(tmp_path, 'reference = "truth2"\n[grid]\ndeclination_deg = [0.0, 7.5]\n', "bad.toml")
+    assert main(["--quiet", "tune", runs[0], "--grid", str(bad), "--out", str(out), "--workers", "1"]) == 0
+    df = pd.read_csv(out / "results.csv")
+    assert len(df) == 2 and df["score"].notna().all()
+    for args, match in (([runs[0], runs[0], "--grid", str(bad)], "a run is given twice"),
+                        ([runs[0], "--grid", str(grid), "--resume"], "no attitude table 'truth'"),
+                        ([runs[0], "--grid", str(bad), "--workers", "0"], "--workers 0: expected at least 1")):
+        capsys.readouterr()
+        assert main(["--quiet", "tune", *args, "--out", str(out)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert match in err[-1], err
+    other = _grid(tmp_path, 'reference = "truth2"\n[grid]\ndeclination_deg = [0.0, 5.0]\n', "other.toml")
+    capsys.readouterr()
+    assert main(["--quiet", "tune", runs[0], "--grid", str(other), "--out", str(out), "--resume"]) == 2
+    assert "results are of another sweep" in capsys.readouterr().err
+    capsys.readouterr()
+    assert main(["--quiet", "tune", runs[0], "--grid", str(bad), "--out", str(tmp_path / "o2"),
+                 "--scheduler", f"tcp://127.0.0.1:{_free_port()}"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "cannot reach a Dask scheduler" in err[-1]
+    assert not (tmp_path / "o2" / "results.jsonl").exists()
+
+
+def test_a_diverging_point_scores_inf(tmp_path: Path):
+    from ahrsref.filters.tune import build_tasks, load_grid, run_task
+
+    runs = _runs(tmp_path, n=1)
+    grid = load_grid(_grid(tmp_path, 'reference = "truth"\n[grid]\nsigma_accel_rad = [10.0]\n'
+                                     "initial_attitude_sigma_rad = [4.0]\ngyro_noise_rad_s_rthz = [1.0]\n"))
+    row = run_task(build_tasks(runs, grid, "truth")[0])
+    assert row["score"] > 1.0  # a filter this loose misses the spec (or diverges: inf), and never wins
