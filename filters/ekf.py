@@ -179,6 +179,7 @@ def _run(gyro: np.ndarray, f_b: np.ndarray, mag: np.ndarray, mag_ok: np.ndarray,
     kk = np.zeros((6, 6))
     a6 = np.zeros((6, 6))
     t6 = np.zeros((6, 6))
+    dprop = np.zeros(6)  # its bias part stays zero
     rejected = 0
     for k in range(n):
         q_out[k, 0], q_out[k, 1], q_out[k, 2], q_out[k, 3] = q[0], q[1], q[2], q[3]
@@ -267,19 +268,9 @@ def _run(gyro: np.ndarray, f_b: np.ndarray, mag: np.ndarray, mag_ok: np.ndarray,
                     rejected += 1
         # --- propagate over [t_k, t_k+1]
         h = dt[k]
-        ang = math.sqrt(wx * wx + wy * wy + wz * wz) * h
-        if ang > 1e-12:
-            sa = math.sin(0.5 * ang) / (ang / h)
-            dq0, dq1, dq2, dq3 = math.cos(0.5 * ang), wx * sa, wy * sa, wz * sa
-        else:
-            dq0, dq1, dq2, dq3 = 1.0, 0.5 * wx * h, 0.5 * wy * h, 0.5 * wz * h
-        w, x, y, z = q[0], q[1], q[2], q[3]
-        q0n = w * dq0 - x * dq1 - y * dq2 - z * dq3
-        q1n = w * dq1 + x * dq0 + y * dq3 - z * dq2
-        q2n = w * dq2 - x * dq3 + y * dq0 + z * dq1
-        q3n = w * dq3 + x * dq2 - y * dq1 + z * dq0
-        nq = math.sqrt(q0n * q0n + q1n * q1n + q2n * q2n + q3n * q3n)
-        q[0], q[1], q[2], q[3] = q0n / nq, q1n / nq, q2n / nq, q3n / nq
+        # q <- q (x) Exp(omega h): the same rotation step as an error injection, bias untouched
+        dprop[0], dprop[1], dprop[2] = wx * h, wy * h, wz * h
+        _inject(q, b, dprop)
         # Phi = [[A, -h I], [0, I]], A = I - [omega]x h:
         # Ptt' = A Ptt A^T - h (A Ptb + Pbt A^T) + h^2 Pbb; Ptb' = A Ptb - h Pbb
         a[0, 0], a[0, 1], a[0, 2] = 1.0, wz * h, -wy * h
