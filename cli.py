@@ -100,9 +100,9 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 def _smooth_run(run_dir: Path, calibration: str | None, params_file: str | None,
                 model: str = "auto") -> tuple[Any, Path, str]:
+    from ahrsref.calibration.model import load_calibration
     from ahrsref.datasets.run import read_run, write_attitude
     from ahrsref.smoother import load_params, smooth
-    from ahrsref.smoother.calibration_input import load_calibration
 
     run = read_run(run_dir)
     params = load_params(params_file)
@@ -386,9 +386,9 @@ def cmd_score(args: argparse.Namespace) -> int:
 def cmd_replay(args: argparse.Namespace) -> int:
     import numpy as np
 
+    from ahrsref.calibration.model import load_calibration
     from ahrsref.datasets.run import check_name, read_run, write_attitude
     from ahrsref.filters.ekf import load_params, replay
-    from ahrsref.smoother.calibration_input import load_calibration
 
     run_dir = Path(args.run)
     name = check_name(args.name, "attitude")
@@ -411,10 +411,10 @@ def cmd_tune(args: argparse.Namespace) -> int:
 
     import pandas as pd
 
+    from ahrsref.calibration.model import load_calibration
     from ahrsref.datasets.run import read_attitude, read_run
     from ahrsref.eval.plots import tune_plot
     from ahrsref.filters.tune import build_tasks, load_grid, summarise, sweep
-    from ahrsref.smoother.calibration_input import load_calibration
 
     if args.workers is not None and args.workers < 1:
         raise InputError(f"--workers {args.workers}: expected at least 1")

@@ -120,12 +120,12 @@ def measured_dip(f_b: np.ndarray, mag_cal: np.ndarray, rest: np.ndarray) -> floa
 
 def _smoother_residual(run: Run, cal: MagCalibration) -> tuple[np.ndarray, np.ndarray]:
     """The smoother's residual hard iron over the first `RESIDUAL_CHECK_S` with ``cal`` applied."""
-    from ahrsref.smoother.attitude import _slice_run, smooth_attitude
+    from ahrsref.smoother.attitude import smooth_attitude
     from ahrsref.smoother.params import SmootherParams
 
     t = run.t_s
     i1 = int(np.searchsorted(t, t[0] + RESIDUAL_CHECK_S))
-    part = _slice_run(run, 0, max(i1, min(t.size, 20)))
+    part = run.slice(0, max(i1, min(t.size, 20)))
     calibration = {"mag": {"hard_iron_uT": cal.hard_iron_ut.tolist(), "soft_iron": cal.soft_iron.tolist()}}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", AhrsrefWarning)  # its warnings were given when the run was read

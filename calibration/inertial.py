@@ -32,39 +32,11 @@ from typing import Any
 import numpy as np
 
 from ahrsref.geometry import G0_M_S2
+from ahrsref.timeseries import CALIBRATION_REST, rest_spans
 
-WINDOW_S = 1.0
-GYRO_STD_RAD_S = 0.005
-ACCEL_STD_M_S2 = 0.05
-GRAVITY_DEV_M_S2 = 0.3
-MIN_SPAN_S = 2.0
+__all__ = ["CALIBRATION_REST", "AccelCalibration", "GyroBias", "accel_calibration", "gyro_bias", "rest_spans"]
+
 MIN_POSITIONS = 6
-
-
-def _moving(x: np.ndarray, t: np.ndarray, half_s: float) -> np.ndarray:
-    c = np.vstack([np.zeros((1, x.shape[1])), np.cumsum(x, axis=0)])
-    lo = np.searchsorted(t, t - half_s, side="left")
-    hi = np.searchsorted(t, t + half_s, side="right")
-    return (c[hi] - c[lo]) / (hi - lo)[:, None]
-
-
-def rest_spans(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray, window_s: float = WINDOW_S,
-               gyro_std_rad_s: float = GYRO_STD_RAD_S, accel_std_m_s2: float = ACCEL_STD_M_S2,
-               gravity_dev_m_s2: float = GRAVITY_DEV_M_S2, min_span_s: float = MIN_SPAN_S) -> list[tuple[int, int]]:
-    """Rest spans as (first, last + 1) sample indices (see the module docs)."""
-    half = window_s / 2
-    g1, g2 = _moving(gyro, t, half), _moving(gyro**2, t, half)
-    a1, a2 = _moving(accel, t, half), _moving(accel**2, t, half)
-    sd_g = np.sqrt(np.maximum(g2 - g1**2, 0.0)).max(axis=1)
-    sd_a = np.sqrt(np.maximum(a2 - a1**2, 0.0)).max(axis=1)
-    still = (sd_g < gyro_std_rad_s) & (sd_a < accel_std_m_s2) & (
-        np.abs(np.linalg.norm(a1, axis=1) - G0_M_S2) < gravity_dev_m_s2)
-    edges = np.flatnonzero(np.diff(np.r_[0, still.astype(np.int8), 0]))
-    spans = []
-    for a, b in zip(edges[::2], edges[1::2], strict=True):
-        if t[b - 1] - t[a] >= min_span_s:
-            spans.append((int(a), int(b)))
-    return spans
 
 
 @dataclass

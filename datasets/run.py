@@ -84,6 +84,26 @@ class Run:
         """Median IMU sample rate [Hz]."""
         return float(1.0 / np.median(np.diff(self.t_s)))
 
+    def slice(self, i0: int, i1: int) -> Run:
+        """The part between IMU samples ``i0`` (included) and ``i1`` (excluded).
+
+        The field and aiding streams keep a margin for interpolation: 1 s, and
+        at least one sample beyond each end. Attitude tables and the scored
+        mask are not carried (estimators never read them).
+        """
+        t = self.t_s
+        lo, hi = t[i0], t[i1 - 1]
+
+        def part(df: pd.DataFrame) -> pd.DataFrame:
+            tt = df["t"].to_numpy()
+            a = min(int(np.searchsorted(tt, lo - 1.0)), max(int(np.searchsorted(tt, lo, side="right")) - 1, 0))
+            b = max(int(np.searchsorted(tt, hi + 1.0)), int(np.searchsorted(tt, hi)) + 1)
+            return df.iloc[a:b].reset_index(drop=True)
+
+        return Run(imu=self.imu.iloc[i0:i1].reset_index(drop=True), meta=self.meta,
+                   mag=None if self.mag is None else part(self.mag),
+                   aiding={k: part(v) for k, v in self.aiding.items()})
+
     def validated(self, source: str = "run") -> Run:
         """A copy with every table checked and cleaned (see `ahrsref.datasets.validate`)."""
         return Run(

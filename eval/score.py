@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from ahrsref import timeseries
 from ahrsref.datasets.run import Run
 from ahrsref.errors import AhrsrefWarning, InputError
 from ahrsref.eval import align as al
@@ -111,11 +112,9 @@ def _attitude(run: Run, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray |
 
 def _imu_rest(run: Run, t: np.ndarray) -> np.ndarray:
     """The IMU rest detector at times ``t`` (and the speed near zero, with a speed stream)."""
-    from ahrsref.calibration.inertial import rest_spans
-
     ti = run.t_s
     still = np.zeros(ti.size, dtype=bool)
-    for a, b in rest_spans(ti, run.imu[["gx", "gy", "gz"]].to_numpy(), run.f_b_m_s2):
+    for a, b in timeseries.rest_spans(ti, run.imu[["gx", "gy", "gz"]].to_numpy(), run.f_b_m_s2):
         still[a:b] = True
     if "speed" in run.aiding and len(run.aiding["speed"]) >= 2:
         sp = run.aiding["speed"]
@@ -123,12 +122,6 @@ def _imu_rest(run: Run, t: np.ndarray) -> np.ndarray:
     idx = np.clip(np.searchsorted(ti, t), 0, ti.size - 1)
     out: np.ndarray = still[idx] & (t >= ti[0]) & (t <= ti[-1])
     return out
-
-
-def _rest_spans(t: np.ndarray, rest: np.ndarray) -> list[tuple[int, int]]:
-    edges = np.flatnonzero(np.diff(np.r_[0, rest.astype(np.int8), 0]))
-    return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2], strict=True)
-            if t[b - 1] - t[a] >= STATIC_MIN_S]
 
 
 def score(run: Run, estimate: str, reference: str, align: set[str] | None = None,
@@ -200,7 +193,7 @@ def _paper_sections(res: ScoreResult, rest: np.ndarray) -> None:
             "share": {"roll": float(share[0]), "pitch": float(share[1]), "heading": float(share[2])},
             "rule": "3 sigma_ref < limit / 3", "required_share": CERTIFY_SHARE,
             "certifies": bool((share >= CERTIFY_SHARE).all())}
-    spans = _rest_spans(t, rest & mask)
+    spans = timeseries.long_spans(t, rest & mask, STATIC_MIN_S)
     d["static_positions"] = [
         {"t_start_s": float(t[a]), "t_end_s": float(t[b - 1]),
          **{f"{k}_mean_deg": float(np.nanmean(err[k][a:b][mask[a:b]])) for k in ("roll", "pitch", "heading")}}

@@ -182,11 +182,11 @@ def run_task(task: dict[str, Any]) -> dict[str, Any]:
     """Replay and score one (run, point): the row of the results table."""
     import warnings
 
+    from ahrsref.calibration.model import load_calibration
     from ahrsref.datasets.run import read_run
     from ahrsref.errors import AhrsrefError, AhrsrefWarning
     from ahrsref.eval.score import score
     from ahrsref.filters.ekf import replay
-    from ahrsref.smoother.calibration_input import load_calibration
 
     t0 = time.perf_counter()
     run_dir = Path(task["run"])

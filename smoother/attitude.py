@@ -551,23 +551,6 @@ def _update_gyro_matrix(gyro_matrix: np.ndarray, omega: np.ndarray, dt: np.ndarr
     return (np.eye(3) + d_e) @ gyro_matrix
 
 
-def _slice_run(run: Run, i0: int, i1: int) -> Run:
-    """The part of ``run`` between IMU samples i0 (included) and i1 (excluded)."""
-    t = run.t_s
-    lo, hi = t[i0], t[i1 - 1]
-
-    def part(df: Any) -> Any:
-        tt = df["t"].to_numpy()
-        # a margin for interpolation: 1 s, and at least one sample beyond each end
-        a = min(int(np.searchsorted(tt, lo - 1.0)), max(int(np.searchsorted(tt, lo, side="right")) - 1, 0))
-        b = max(int(np.searchsorted(tt, hi + 1.0)), int(np.searchsorted(tt, hi)) + 1)
-        return df.iloc[a:b].reset_index(drop=True)
-
-    return Run(imu=run.imu.iloc[i0:i1].reset_index(drop=True), meta=run.meta,
-               mag=None if run.mag is None else part(run.mag),
-               aiding={k: part(v) for k, v in run.aiding.items()})
-
-
 def _nan_result(t: np.ndarray) -> SmootherResult:
     nan3 = np.full((t.size, 3), np.nan)
     return SmootherResult(t_s=t, q_nb_wxyz=np.full((t.size, 4), np.nan), sigma_rpy_rad=nan3,
@@ -657,7 +640,7 @@ def smooth_in_parts(run: Run, params: SmootherParams, calibration: dict[str, Any
             parts.append((_nan_result(t[a:b]), 0, b - a))
             bias_prev = None
             continue
-        sub_run = run if (s0, e0) == (0, t.size) else _slice_run(run, s0, e0)
+        sub_run = run if (s0, e0) == (0, t.size) else run.slice(s0, e0)
         res = solve_part(sub_run, params, calibration, bias_prev)
         parts.append((res, a - s0, b - s0))
         nxt = windows[w + 1] if w + 1 < len(windows) else None

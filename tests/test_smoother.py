@@ -394,7 +394,7 @@ def test_mag_states_param_and_meta_checked(tmp_path: Path):
         load_params(tmp_path / "p.toml")
     (tmp_path / "p.toml").write_text('mag_states = "off"\n')
     assert load_params(tmp_path / "p.toml").mag_states == "off"
-    from ahrsref.smoother.calibration_input import load_calibration
+    from ahrsref.calibration.model import load_calibration
 
     (tmp_path / "c.json").write_text('{"mag": {"hard_iron_uT": [0, 0, 0], "coverage": "fair"}}')
     with pytest.raises(InputError, match=r"mag\.coverage 'fair', expected"):
