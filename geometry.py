@@ -15,6 +15,8 @@ Only numpy is imported.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -307,3 +309,57 @@ def integrate_body_rate(q0_nb_wxyz: ArrayLike, omega_b_rad_s: ArrayLike, dt_s: A
         q = quat_multiply(q, dq[k])
         out[k + 1] = q
     return quat_normalize(out)
+
+
+def skew(v: ArrayLike) -> FloatArray:
+    """Cross-product matrix [v]x (..., 3, 3) of vectors (..., 3): ``skew(a) @ b == a x b``."""
+    a = _as_float(v)
+    out = np.zeros((*a.shape[:-1], 3, 3))
+    out[..., 0, 1], out[..., 0, 2], out[..., 1, 2] = -a[..., 2], a[..., 1], -a[..., 0]
+    out[..., 1, 0], out[..., 2, 0], out[..., 2, 1] = a[..., 2], -a[..., 1], a[..., 0]
+    return out
+
+
+def triad(down_b: ArrayLike, mag_b: ArrayLike, declination_rad: float) -> FloatArray:
+    """R_nb (..., 3, 3) from body-frame down directions and fields (..., 3) (TRIAD).
+
+    Down is exact; the field fixes heading only (its horizontal part points to
+    magnetic north, rotated by ``declination_rad``, east of true north
+    positive). A field along down gives no heading: any horizontal axis then.
+    """
+    d0 = _as_float(down_b)
+    m = _as_float(mag_b)
+    single = d0.ndim == 1
+    d = np.atleast_2d(d0) / np.linalg.norm(np.atleast_2d(d0), axis=-1, keepdims=True)
+    e = np.cross(d, np.atleast_2d(m))
+    bad = np.linalg.norm(e, axis=-1) < 1e-9
+    if bad.any():
+        alt = np.where(np.abs(d[bad, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+        e[bad] = np.cross(d[bad], alt)
+    e = e / np.linalg.norm(e, axis=-1, keepdims=True)
+    n = np.cross(e, d)
+    # rows: the magnetic nav axes in body coordinates, so this maps v_b to v_n
+    r_nb_magnetic = np.stack([n, e, d], axis=-2)
+    c, s = math.cos(declination_rad), math.sin(declination_rad)
+    rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    out: FloatArray = np.einsum("ij,...jk->...ik", rz, r_nb_magnetic)
+    return out[0] if single else out
+
+
+def quat_running_product(steps_wxyz: ArrayLike) -> FloatArray:
+    """(K + 1, 4): identity, s0, s0 * s1, ... of steps (K, 4) (Hamilton, renormalised each step).
+
+    Sequential by nature; plain float arithmetic is about 20x faster here than
+    numpy on single quaternions.
+    """
+    steps = _as_float(steps_wxyz)
+    out = np.empty((steps.shape[0] + 1, 4))
+    w, x, y, z = 1.0, 0.0, 0.0, 0.0
+    out[0] = (w, x, y, z)
+    for i, (bw, bx, by, bz) in enumerate(steps.tolist(), start=1):
+        w, x, y, z = (w * bw - x * bx - y * by - z * bz, w * bx + x * bw + y * bz - z * by,
+                      w * by - x * bz + y * bw + z * bx, w * bz + x * by - y * bx + z * bw)
+        inv = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+        w, x, y, z = w * inv, x * inv, y * inv, z * inv
+        out[i] = (w, x, y, z)
+    return out

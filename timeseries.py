@@ -117,3 +117,32 @@ def rest_noise_density(x: np.ndarray, fs_hz: float) -> float:
     if x.shape[0] < 10:
         return float("nan")
     return float(np.diff(x, axis=0).std(axis=0).max() / math.sqrt(2.0 * fs_hz))
+
+
+def sample_intervals(t: np.ndarray) -> np.ndarray:
+    """(N,) dt_k = t_k+1 - t_k [s], the last one repeated."""
+    dt = np.empty(t.size)
+    dt[:-1] = np.diff(t)
+    dt[-1] = dt[-2]
+    return dt
+
+
+def leading_rest(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray, thresholds: RestThresholds) -> int:
+    """Number of samples of the rest span a record starts with (0 if none).
+
+    The same per-axis standard-deviation tests as `rest_mask`, on consecutive
+    (not centred) windows of ``thresholds.window_s`` from the first sample: a
+    start is cut at the first window that moves, so the span never reaches
+    into the motion. It counts when it lasts ``thresholds.min_span_s``.
+    """
+    fs = 1.0 / float(np.median(np.diff(t)))
+    w = max(2, round(thresholds.window_s * fs))
+    n_win = t.size // w
+    if n_win == 0:
+        return 0
+    g = gyro[: n_win * w].reshape(n_win, w, 3).std(axis=1).max(axis=1)
+    a = accel[: n_win * w].reshape(n_win, w, 3).std(axis=1).max(axis=1)
+    still = (g < thresholds.gyro_std_rad_s) & (a < thresholds.accel_std_m_s2)
+    first_moving = int(np.argmin(still)) if not still.all() else n_win
+    n_rest = first_moving * w
+    return n_rest if n_rest >= thresholds.min_span_s * fs else 0

@@ -18,10 +18,12 @@ failure leaves no partial run behind.
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import shutil
 import tempfile
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -30,9 +32,56 @@ import numpy as np
 import pandas as pd
 
 from ahrsref.datasets import validate as v
-from ahrsref.errors import InputError
+from ahrsref.errors import AhrsrefWarning, InputError
+from ahrsref.timeseries import sample_intervals
 
 _NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")
+
+
+@dataclass(frozen=True)
+class ForwardSpeed:
+    """Speed along the body x axis (no sideslip) at given times.
+
+    Attributes:
+        speed_m_s: (N,) [m/s]. rate_m_s2: (N,) its time derivative [m/s^2].
+        source: ``aiding/speed`` or ``meta.nominal_speed_m_s``.
+    """
+
+    speed_m_s: np.ndarray
+    rate_m_s2: np.ndarray
+    source: str
+
+
+@dataclass(frozen=True)
+class MagneticInfo:
+    """meta.json ``magnetic``: declination [deg] (magnetic north east of true
+    positive; 0 when absent), dip [deg] and field strength [uT] (None when absent)."""
+
+    declination_deg: float = 0.0
+    dip_deg: float | None = None
+    field_ut: float | None = None
+
+    @property
+    def declination_rad(self) -> float:
+        return math.radians(self.declination_deg)
+
+    @classmethod
+    def from_meta(cls, meta: dict[str, Any], where: str) -> MagneticInfo:
+        block = meta.get("magnetic") or {}
+        if not isinstance(block, dict):
+            raise InputError(f"{where}: meta.json magnetic = {block!r}, expected an object "
+                             "(declination_deg, dip_deg, field_uT)")
+        out: dict[str, float] = {}
+        for key, name, lo, hi in (("declination_deg", "declination_deg", -180.0, 180.0),
+                                  ("dip_deg", "dip_deg", -90.0, 90.0), ("field_uT", "field_ut", 0.0, 1000.0)):
+            val = block.get(key)
+            if val is None:
+                continue
+            if isinstance(val, bool) or not isinstance(val, int | float) or not (lo <= val <= hi):
+                raise InputError(f"{where}: meta.json magnetic.{key} = {val!r}, expected a number in "
+                                 f"[{lo:g}, {hi:g}]")
+            out[name] = float(val)
+        return cls(**out)
 
 
 @dataclass
@@ -83,6 +132,61 @@ class Run:
     def sample_rate_hz(self) -> float:
         """Median IMU sample rate [Hz]."""
         return float(1.0 / np.median(np.diff(self.t_s)))
+
+    @property
+    def gyro_sample_covers(self) -> str:
+        """Which interval a gyro sample describes (meta ``gyro_sample_covers``).
+
+        ``next_interval`` (the default; the simulator's): sample k is the rate over
+        [t_k, t_k+1]. ``previous_interval`` (BROAD, and filters that integrate each
+        sample as it arrives): over [t_k-1, t_k]. Getting it wrong lags the whole
+        attitude by one sample: 1.3 deg of inclination on BROAD's fast trial 07.
+        """
+        value = str(self.meta.get("gyro_sample_covers", "next_interval"))
+        if value not in ("next_interval", "previous_interval"):
+            raise InputError(
+                f"{self.name}: meta.json gyro_sample_covers = {value!r}, expected next_interval or previous_interval")
+        return value
+
+    def interval_gyro(self) -> np.ndarray:
+        """(N, 3) gyro rate [rad/s] over each interval [t_k, t_k+1], per `gyro_sample_covers`."""
+        omega = self.omega_b_rad_s.copy()
+        if self.gyro_sample_covers == "previous_interval":
+            # sample k is the rate over [t_k-1, t_k]: the one for [t_k, t_k+1] is sample k + 1
+            omega = np.vstack([omega[1:], omega[-1:]])
+        return omega
+
+    def sample_intervals(self) -> np.ndarray:
+        """(N,) dt_k = t_k+1 - t_k [s], the last one repeated."""
+        return sample_intervals(self.t_s)
+
+    @property
+    def magnetic(self) -> MagneticInfo:
+        """meta.json ``magnetic``, checked (declination 0 when absent)."""
+        return MagneticInfo.from_meta(self.meta, self.name)
+
+    def forward_speed(self, t: np.ndarray) -> ForwardSpeed | None:
+        """The vehicle's speed along body x at ``t`` (None without a source or a forward axis).
+
+        Sources, first found: aiding/speed (two samples or more; its rate by
+        finite differences), meta.json ``nominal_speed_m_s`` (> 0, rate 0).
+        A ``sensor`` body frame has no known forward axis: None, with a warning
+        when a source exists (the speed correction is then not applied).
+        """
+        if "speed" in self.aiding and len(self.aiding["speed"]) >= 2:
+            sp = self.aiding["speed"]
+            ts, us = sp["t"].to_numpy(), sp["speed_m_s"].to_numpy()
+            found = ForwardSpeed(np.interp(t, ts, us), np.interp(t, ts, np.gradient(us, ts)), "aiding/speed")
+        else:
+            nominal = self.meta.get("nominal_speed_m_s")
+            if not (isinstance(nominal, int | float) and not isinstance(nominal, bool) and nominal > 0):
+                return None
+            found = ForwardSpeed(np.full(t.shape, float(nominal)), np.zeros(t.shape), "meta.nominal_speed_m_s")
+        if self.meta.get("body_frame", "FRD") not in ("FRD", "FLU"):
+            warnings.warn(f"{self.name}: body frame {self.meta.get('body_frame')!r} has no known forward axis: "
+                          "the speed correction is not applied", AhrsrefWarning, stacklevel=3)
+            return None
+        return found
 
     def slice(self, i0: int, i1: int) -> Run:
         """The part between IMU samples ``i0`` (included) and ``i1`` (excluded).

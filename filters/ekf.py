@@ -31,16 +31,17 @@ The inner loop is compiled with numba (`_run`), so a replay runs at well over
 from __future__ import annotations
 
 import math
-import warnings
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from numba import njit
 
-from ahrsref.errors import AhrsrefWarning, InputError
+from ahrsref.calibration.model import Calibration, as_calibration
+from ahrsref.calibration.streams import prepare_streams
+from ahrsref.errors import InputError
 from ahrsref.filters.params import EkfParams, check_params, load_params
-from ahrsref.geometry import G0_M_S2
+from ahrsref.geometry import G0_M_S2, matrix_to_quat, triad
 
 __all__ = ["EkfParams", "ReplayResult", "check_params", "load_params", "replay"]
 
@@ -284,18 +285,6 @@ def _inject(q: np.ndarray, b: np.ndarray, dx: np.ndarray) -> None:  # pragma: no
     b[2] += dx[5]
 
 
-def _speed(run: Any, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Forward speed [m/s] and its rate at ``t`` (zeros without a source)."""
-    if "speed" in run.aiding and len(run.aiding["speed"]) >= 2:
-        sp = run.aiding["speed"]
-        ts, us = sp["t"].to_numpy(), sp["speed_m_s"].to_numpy()
-        return np.interp(t, ts, us), np.interp(t, ts, np.gradient(us, ts))
-    nominal = run.meta.get("nominal_speed_m_s")
-    if isinstance(nominal, int | float) and nominal > 0:
-        return np.full(t.shape, float(nominal)), np.zeros(t.shape)
-    return np.zeros(t.shape), np.zeros(t.shape)
-
-
 @dataclass
 class ReplayResult:
     """The replayed filter: attitude (N, 4), 1-sigma of its body-frame error (N, 3) [rad], bias (N, 3)."""
@@ -314,29 +303,28 @@ class ReplayResult:
                              "sigma_roll": s[:, 0], "sigma_pitch": s[:, 1], "sigma_yaw": s[:, 2]})
 
 
-def replay(run: Any, params: EkfParams | None = None, calibration: dict[str, Any] | None = None) -> ReplayResult:
+def replay(run: Any, params: EkfParams | None = None,
+           calibration: Calibration | dict[str, Any] | None = None) -> ReplayResult:
     """Run the EKF over ``run``'s raw IMU and magnetometer data."""
-    from ahrsref.smoother.attitude import _triad, calibrated_mag, interval_gyro, sample_intervals
-
     p = params or EkfParams()
     if run.mag is None:
         raise InputError(f"{run.name}: the EKF needs a magnetometer (mag.parquet) for its heading")
-    t = run.t_s
-    gyro = np.ascontiguousarray(interval_gyro(run), dtype=np.float64)
-    f_b = np.ascontiguousarray(run.f_b_m_s2, dtype=np.float64)
-    mag, covered = calibrated_mag(run, calibration)
-    dt = sample_intervals(t)
-    forward_x = run.meta.get("body_frame", "FRD") in ("FRD", "FLU")
-    if p.use_speed and not forward_x and _speed(run, t)[0].any():
-        warnings.warn(f"{run.name}: body frame {run.meta.get('body_frame')!r} has no known forward axis: the "
-                      "speed correction is not applied", AhrsrefWarning, stacklevel=2)
-    speed, speed_rate = _speed(run, t) if p.use_speed and forward_x else (np.zeros(t.size), np.zeros(t.size))
+    streams = prepare_streams(run, as_calibration(calibration), use_speed=p.use_speed)
+    assert streams.mag_b_ut is not None
+    t = streams.t_s
+    gyro = np.ascontiguousarray(streams.omega_b_rad_s, dtype=np.float64)
+    f_b = np.ascontiguousarray(streams.f_b_m_s2, dtype=np.float64)
+    mag, covered, dt = streams.mag_b_ut, streams.mag_covered, streams.dt_s
+    if streams.speed is not None:
+        speed, speed_rate = streams.speed.speed_m_s, streams.speed.rate_m_s2
+    else:
+        speed, speed_rate = np.zeros(t.size), np.zeros(t.size)
     bias0 = np.zeros(3)
-    if calibration and "gyro_bias_rad_s" in calibration:
-        bias0 = np.asarray(calibration["gyro_bias_rad_s"], dtype=np.float64)
+    if streams.calibration.gyro_bias_rad_s is not None:
+        bias0 = np.asarray(streams.calibration.gyro_bias_rad_s, dtype=np.float64)
     decl = p.declination_deg
     if not math.isfinite(decl):
-        decl = float((run.meta.get("magnetic") or {}).get("declination_deg", 0.0))
+        decl = streams.magnetic.declination_deg
     n0 = max(1, int(np.searchsorted(t, t[0] + p.init_s)))
     att_sigma = p.initial_attitude_sigma_rad
     if covered[:n0].any():
@@ -346,10 +334,7 @@ def replay(run: Any, params: EkfParams | None = None, calibration: dict[str, Any
         # first heading update set it) rather than a field extrapolated from later
         m0 = np.cross(np.cross(-f_b[:n0].mean(axis=0), [1.0, 0.0, 0.0]), -f_b[:n0].mean(axis=0))
         att_sigma = max(att_sigma, 2.0)
-    r0 = _triad(-f_b[:n0].mean(axis=0), m0, math.radians(decl))
-    from ahrsref.geometry import matrix_to_quat
-
-    q0 = matrix_to_quat(r0)
+    q0 = matrix_to_quat(triad(-f_b[:n0].mean(axis=0), m0, math.radians(decl)))
     packed = np.array([p.gyro_noise_rad_s_rthz, p.gyro_bias_rw_rad_s_rts, p.initial_bias_sigma_rad_s,
                        att_sigma, p.sigma_accel_rad, float(p.accel_update_every),
                        1.0 if p.gslave else 0.0, p.gslave_accel_m_s2, p.gslave_rate_rad_s, p.gslave_factor,

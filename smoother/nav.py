@@ -38,16 +38,29 @@ hand speeds are 1-3 m/s) and bends the tilt; at 1 Hz on the position only it hel
 
 from __future__ import annotations
 
-import math
+from dataclasses import dataclass
 from typing import Any
 
+import gtsam
 import numpy as np
 
+from ahrsref.calibration.model import Calibration, as_calibration
+from ahrsref.calibration.streams import SensorStreams
 from ahrsref.datasets.run import Run
-from ahrsref.geometry import G0_M_S2, matrix_to_quat, quat_conjugate, quat_rotate, quat_to_matrix
-from ahrsref.progress import progress
-from ahrsref.smoother import attitude as att
+from ahrsref.geometry import matrix_to_quat, quat_to_matrix
+from ahrsref.smoother import graph as gf
+from ahrsref.smoother.attitude import attitude_result, part_setup, smooth_attitude, solve_rounds
+from ahrsref.smoother.integration import dead_reckoning, dense_attitude, keyframe_owner
+from ahrsref.smoother.keys import B, V, X
 from ahrsref.smoother.params import SmootherParams
+from ahrsref.smoother.parts import smooth_in_parts
+from ahrsref.smoother.result import SmootherResult, interp_columns, rpy_sigma
+from ahrsref.smoother.setup import bias_nodes
+from ahrsref.smoother.solve import lm_params, marginal_blocks, marginal_sigmas, marginals, optimize_lm
+from ahrsref.smoother.windows import window_averages
+from ahrsref.timeseries import RestThresholds, rest_mask
+
+__all__ = ["choose_model", "smooth", "smooth_nav", "solve_nav_part"]
 
 
 def choose_model(run: Run, requested: str) -> str:
@@ -71,7 +84,7 @@ def choose_model(run: Run, requested: str) -> str:
     return "attitude" if has_speed else "nav"
 
 
-def _depth(run: Run, t: np.ndarray) -> np.ndarray | None:
+def depth_at(run: Run, t: np.ndarray) -> np.ndarray | None:
     """aiding/depth [m, positive down] at ``t`` (None without it)."""
     if "depth" not in run.aiding or len(run.aiding["depth"]) < 2:
         return None
@@ -79,173 +92,141 @@ def _depth(run: Run, t: np.ndarray) -> np.ndarray | None:
     return np.interp(t, d["t"].to_numpy(), d["depth_m"].to_numpy())
 
 
-def _rest_keyframes(t: np.ndarray, omega: np.ndarray, f_b: np.ndarray, t_kf: np.ndarray,
-                    bias_kf: np.ndarray, params: SmootherParams) -> np.ndarray:
-    """Per keyframe: at rest over the centred ``rest_window_s``."""
-    half = params.rest_window_s / 2
-    og, og2 = att._window_mean(omega, t, t_kf, half), att._window_mean(omega**2, t, t_kf, half)
-    fa, fa2 = att._window_mean(f_b, t, t_kf, half), att._window_mean(f_b**2, t, t_kf, half)
-    sd_g = np.sqrt(np.maximum(og2 - og**2, 0.0)).max(axis=1)
-    sd_a = np.sqrt(np.maximum(fa2 - fa**2, 0.0)).max(axis=1)
-    rate = np.linalg.norm(og - bias_kf, axis=1)
-    dev = np.abs(np.linalg.norm(fa, axis=1) - G0_M_S2)
-    still: np.ndarray = ((sd_g < params.rest_gyro_std_rad_s) & (sd_a < params.rest_accel_std_m_s2)
-                         & (rate < params.rest_rate_rad_s) & (dev < params.rest_gravity_dev_m_s2))
-    return still
+def nav_rest(params: SmootherParams) -> RestThresholds:
+    """The navigation model's per-keyframe rest test (``rest_*`` parameters)."""
+    return RestThresholds(window_s=params.rest_window_s, gyro_std_rad_s=params.rest_gyro_std_rad_s,
+                          accel_std_m_s2=params.rest_accel_std_m_s2, gravity_dev_m_s2=params.rest_gravity_dev_m_s2,
+                          rate_rad_s=params.rest_rate_rad_s)
 
 
-def _nav_part(run: Run, params: SmootherParams, calibration: dict[str, Any] | None,
-              bias_start: np.ndarray | None) -> att.SmootherResult:
-    """Attitude model, then the navigation model from its solution, on one part."""
-    import gtsam
-    from gtsam.symbol_shorthand import B, V, X
+@dataclass(frozen=True)
+class NavInputs:
+    """The navigation model's view of a part: the attitude model's keyframes and solution."""
 
-    first = att._smooth_part(run, params, calibration, bias_start)
-    assert run.mag is not None
-    t = run.t_s
-    n = t.size
-    omega = att.interval_gyro(run)
-    f_b = run.f_b_m_s2
-    f_int = 0.5 * (f_b + np.vstack([f_b[1:], f_b[-1:]]))  # trapezoid over [t_k, t_k+1]
-    mag, mag_covered = att.calibrated_mag(run, calibration)
+    streams: SensorStreams
+    first: SmootherResult
+    kf: np.ndarray
+    t_kf: np.ndarray
+    node: np.ndarray
+    n_nodes: int
+    t_node: np.ndarray
+    bias_g_kf: np.ndarray
+    mag_b_ut: np.ndarray
+    speed_kf: np.ndarray | None
+    depth_kf: np.ndarray | None
+
+
+def _inputs(run: Run, streams: SensorStreams, first: SmootherResult, params: SmootherParams) -> NavInputs:
+    assert streams.mag_b_ut is not None
+    mag = streams.mag_b_ut
     if np.isfinite(first.hard_iron_ut).all():
         mag = mag - first.hard_iron_ut  # the attitude model's estimate of the residual
-    decl = math.radians(float((run.meta.get("magnetic") or {}).get("declination_deg", 0.0)))
-    dt = att.sample_intervals(t)
-    kf = np.searchsorted(t, first.keyframe_t_s)
-    t_kf = t[kf]
-    n_kf = kf.size
-    node, n_nodes, t_node = att.bias_nodes(t_kf, params.bias_interval_s)
-    bias_g_kf = first.gyro_bias_rad_s[kf]
-    zero3 = np.zeros(3)
+    kf = np.searchsorted(streams.t_s, first.keyframe_t_s)
+    t_kf = streams.t_s[kf]
+    node, n_nodes, t_node = bias_nodes(t_kf, params.bias_interval_s)
+    speed = run.forward_speed(t_kf) if params.use_speed else None
+    return NavInputs(streams=streams, first=first, kf=kf, t_kf=t_kf, node=node, n_nodes=n_nodes, t_node=t_node,
+                     bias_g_kf=first.gyro_bias_rad_s[kf], mag_b_ut=mag,
+                     speed_kf=None if speed is None else speed.speed_m_s, depth_kf=depth_at(run, t_kf))
 
-    pre = gtsam.PreintegrationParams.MakeSharedD(G0_M_S2)
-    pre.setGyroscopeCovariance(np.eye(3) * first.gyro_noise_rad_s_rthz**2)
-    pre.setAccelerometerCovariance(np.eye(3) * params.nav_accel_noise_m_s2_rthz**2)
-    pre.setIntegrationCovariance(np.eye(3) * params.nav_integration_sigma_m_s**2)
-    bias_hat = gtsam.imuBias.ConstantBias(zero3, bias_g_kf[0])
+
+def _gravity_force(inp: NavInputs) -> np.ndarray:
+    """The specific force less the centripetal term of a known speed, with the
+    bias-corrected rate (a steady fms turn otherwise tilted roll by 0.28 deg)."""
+    s = inp.streams
+    if s.speed is None:
+        return s.f_b_m_s2
+    v_b = np.zeros((s.n, 3))
+    v_b[:, 0] = s.speed.speed_m_s
+    f_grav = s.f_b_m_s2 - np.cross(s.omega_b_rad_s - inp.bias_g_kf[0], v_b)
+    f_grav[:, 0] -= s.speed.rate_m_s2
+    return f_grav
+
+
+def nav_graph(inp: NavInputs, params: SmootherParams) -> tuple[Any, np.ndarray]:
+    """Every factor family but the body velocity; returns (graph, p0_n)."""
+    s, kf, n_kf = inp.streams, inp.kf, inp.kf.size
+    f_b = s.f_b_m_s2
+    f_int = 0.5 * (f_b + np.vstack([f_b[1:], f_b[-1:]]))  # trapezoid over [t_k, t_k+1]
+    bias_hat = gtsam.imuBias.ConstantBias(np.zeros(3), inp.bias_g_kf[0])
     graph = gtsam.NonlinearFactorGraph()
-    for k in progress(range(n_kf - 1), "smooth: nav build", total=n_kf - 1, unit="kf"):
-        pim = gtsam.PreintegratedImuMeasurements(pre, bias_hat)
-        for j in range(kf[k], kf[k + 1]):
-            pim.integrateMeasurement(f_int[j], omega[j], float(dt[j]))
-        graph.add(gtsam.ImuFactor(X(k), V(k), X(k + 1), V(k + 1), B(int(node[k])), pim))
-    graph.add(gtsam.PriorFactorConstantBias(
-        B(0), bias_hat, gtsam.noiseModel.Diagonal.Sigmas(
-            np.r_[[params.nav_accel_bias_prior_m_s2] * 3, [params.bias_prior_rad_s] * 3])))
-    for i in range(n_nodes - 1):
-        s = math.sqrt(float(t_node[i + 1] - t_node[i]))
-        graph.add(gtsam.BetweenFactorConstantBias(
-            B(i), B(i + 1), gtsam.imuBias.ConstantBias(), gtsam.noiseModel.Diagonal.Sigmas(
-                np.r_[[params.nav_accel_bias_rw_m_s2_rts * s] * 3,
-              [params.nav_gyro_bias_rw_rad_s_rts * s] * 3])))
-    speed, _, _ = att._speed(run, t_kf, params)
-    depth = _depth(run, t_kf)
-    p0 = np.array([0.0, 0.0, depth[0] if depth is not None else 0.0])
-    graph.add(gtsam.PoseTranslationPrior3D(X(0), p0, gtsam.noiseModel.Isotropic.Sigma(3, 1e-3)))
-    r0 = quat_to_matrix(first.q_nb_wxyz[kf])
+    gf.add_imu_factors(graph, f_int, s.omega_b_rad_s, s.dt_s, kf, inp.node, bias_hat,
+                       inp.first.gyro_noise_rad_s_rthz, params)
+    gf.add_nav_bias(graph, bias_hat, inp.t_node, params)
+    p0 = np.array([0.0, 0.0, inp.depth_kf[0] if inp.depth_kf is not None else 0.0])
+    gf.add_position_origin(graph, p0)
+    if inp.speed_kf is None:
+        gf.add_bounded_motion(graph, n_kf, params)  # hand-held or lab data
+    still = rest_mask(s.t_s, s.omega_b_rad_s, f_b, nav_rest(params), t_query=inp.t_kf, bias_rad_s=inp.bias_g_kf)
+    if inp.speed_kf is not None:
+        still &= inp.speed_kf < params.rest_speed_m_s  # a vehicle cruising straight passes the rest test
+    gf.add_zupt(graph, still, params)
+    if inp.depth_kf is not None:  # NED z is depth
+        gf.add_depth(graph, inp.depth_kf, _aiding_every(params), params)
+    frame = dead_reckoning(s.omega_b_rad_s, s.dt_s, kf, inp.bias_g_kf[0])
+    win = window_averages(s.t_s, inp.t_kf, frame, _gravity_force(inp), inp.mag_b_ut, s.omega_b_rad_s,
+                          params.gravity_window_s / 2, params.mag_window_s / 2, params)
+    gf.add_pose_mag_gravity(graph, win, gf.heading_keyframes(win, s.mag_covered[kf]),
+                            s.magnetic.declination_rad, gf.Kernels.of(params), params)
+    return graph, p0
+
+
+def _aiding_every(params: SmootherParams) -> int:
+    return max(1, round(params.keyframe_rate_hz / params.nav_aiding_rate_hz))
+
+
+def nav_values(inp: NavInputs, p0: np.ndarray) -> Any:
+    """Poses from the attitude solution, velocities from the speed, positions integrated from them."""
+    n_kf = inp.kf.size
+    r0 = quat_to_matrix(inp.first.q_nb_wxyz[inp.kf])
     v_init = np.zeros((n_kf, 3))
-    if speed is None:
-        # hand-held or lab data: a weak bounded-motion prior
-        every = max(1, round(params.keyframe_rate_hz / params.nav_bounded_rate_hz))
-        bound = gtsam.noiseModel.Isotropic.Sigma(3, params.nav_bounded_position_m)
-        for k in range(0, n_kf, every):
-            graph.add(gtsam.PoseTranslationPrior3D(X(k), zero3, bound))
-    else:
-        v_init[:, 0] = speed
+    if inp.speed_kf is not None:
+        v_init[:, 0] = inp.speed_kf
         v_init = np.einsum("kij,kj->ki", r0, v_init)
-    still = _rest_keyframes(t, omega, f_b, t_kf, bias_g_kf, params)
-    if speed is not None:
-        still &= speed < params.rest_speed_m_s  # a vehicle cruising straight passes the rest test
-    zupt = gtsam.noiseModel.Isotropic.Sigma(3, params.nav_zupt_sigma_m_s)
-    for k in np.flatnonzero(still).tolist():
-        graph.add(gtsam.PriorFactorVector(V(k), zero3, zupt))
-    every = max(1, round(params.keyframe_rate_hz / params.nav_aiding_rate_hz))
-    if depth is not None:  # NED z is depth
-        depth_model = gtsam.noiseModel.Diagonal.Sigmas(np.array([1e4, 1e4, params.nav_depth_sigma_m]))
-        for k in range(0, n_kf, every):
-            graph.add(gtsam.PoseTranslationPrior3D(X(k), np.array([0.0, 0.0, depth[k]]), depth_model))
-    body_vel_keys = np.arange(0, n_kf, every) if speed is not None else np.zeros(0, dtype=np.int64)
-    body_sig = np.array([params.nav_speed_sigma_m_s, params.nav_lateral_sigma_m_s, params.nav_vertical_sigma_m_s])
-
-    # heading and weak gravity: the attitude model's window averages, sign-aware factors
-    q_dr, q_dr_kf = att._chain(omega, dt, kf, bias_g_kf[0])
-    f_grav = f_b
-    speed_s, speed_rate_s, _ = att._speed(run, t, params)
-    if speed_s is not None and speed_rate_s is not None:
-        # a vehicle in a steady turn: the window average holds its centripetal
-        # acceleration, which would tilt the weak gravity factors (fms: 0.28 deg of roll)
-        v_b = np.zeros((n, 3))
-        v_b[:, 0] = speed_s
-        f_grav = f_b - np.cross(omega - bias_g_kf[0], v_b)
-        f_grav[:, 0] -= speed_rate_s
-    f_n = quat_rotate(q_dr, f_grav)
-    half_g, half_m = params.gravity_window_s / 2, params.mag_window_s / 2
-    f_avg_b = quat_rotate(quat_conjugate(q_dr_kf), att._window_mean(f_n, t, t_kf, half_g))
-    f_mwin_b = quat_rotate(quat_conjugate(q_dr_kf), att._window_mean(f_n, t, t_kf, half_m))
-    m_avg_b = quat_rotate(quat_conjugate(q_dr_kf), att._window_mean(quat_rotate(q_dr, mag), t, t_kf, half_m))
-    d = -f_mwin_b / np.linalg.norm(f_mwin_b, axis=1, keepdims=True)
-    m_h = m_avg_b - np.sum(m_avg_b * d, axis=1, keepdims=True) * d
-    m_h_norm = np.linalg.norm(m_h, axis=1)
-    north = np.array([math.cos(decl), math.sin(decl), 0.0])
-    up = np.array([0.0, 0.0, -1.0])
-    cauchy = gtsam.noiseModel.mEstimator.Cauchy.Create(params.mag_cauchy_k)
-    huber = gtsam.noiseModel.mEstimator.Huber.Create(params.gravity_huber_k)
-    f_norm = np.linalg.norm(f_avg_b, axis=1)
-    for k in range(n_kf):
-        if m_h_norm[k] > 1e-6 and mag_covered[kf[k]]:
-            mag_model = gtsam.noiseModel.Robust.Create(
-                cauchy, gtsam.noiseModel.Isotropic.Sigma(3, params.mag_sigma_rad * float(m_h_norm[k])))
-            graph.add(gtsam.MagPoseFactorPose3(X(k), m_h[k], float(m_h_norm[k]), north, zero3, mag_model))
-        grav_model = gtsam.noiseModel.Robust.Create(
-            huber, gtsam.noiseModel.Isotropic.Sigma(3, params.nav_gravity_sigma_rad * float(f_norm[k])))
-        graph.add(gtsam.MagPoseFactorPose3(X(k), f_avg_b[k], float(f_norm[k]), up, zero3, grav_model))
-
-    def body_velocity(graph: Any, r_nb: np.ndarray) -> Any:
-        """The vehicle's body-frame velocity (speed ahead, near zero sideways and
-        down) as nav-frame velocity priors, rotated by the attitude ``r_nb``: a
-        linearisation in the attitude (its error, ~0.1 deg, moves them by mm/s),
-        renewed once from the solution."""
-        g = graph.clone()
-        cov_b = np.diag(body_sig**2)
-        assert speed is not None
-        for k in body_vel_keys.tolist():
-            v_b = np.array([speed[k], 0.0, 0.0])
-            g.add(gtsam.PriorFactorVector(V(k), r_nb[k] @ v_b, gtsam.noiseModel.Gaussian.Covariance(
-                r_nb[k] @ cov_b @ r_nb[k].T)))
-        return g
-
-    values = gtsam.Values()
-    dt_kf = np.diff(t_kf, prepend=t_kf[0])
+    dt_kf = np.diff(inp.t_kf, prepend=inp.t_kf[0])
     p_init = p0 + np.cumsum(v_init * dt_kf[:, None], axis=0)
+    values = gtsam.Values()
     for k in range(n_kf):
         values.insert(X(k), gtsam.Pose3(gtsam.Rot3(r0[k]), p_init[k]))
         values.insert(V(k), v_init[k])
-    for i in range(n_nodes):
-        values.insert(B(i), gtsam.imuBias.ConstantBias(zero3, bias_g_kf[int(np.searchsorted(node, i))]))
-    lm = gtsam.LevenbergMarquardtParams()
-    lm.setOrderingType("METIS")
-    lm.setMaxIterations(params.max_iterations)
-    lm.setRelativeErrorTol(params.nav_relative_error_tol)
-    base_graph = graph
-    if body_vel_keys.size:
-        graph = body_velocity(base_graph, r0)
-    initial_error = float(graph.error(values))
-    opt = gtsam.LevenbergMarquardtOptimizer(graph, values, lm)
-    values = opt.optimize()
-    iterations = int(opt.iterations())
-    if body_vel_keys.size:
-        r1 = np.stack([values.atPose3(X(k)).rotation().matrix() for k in range(n_kf)])
-        graph = body_velocity(base_graph, r1)
-        opt = gtsam.LevenbergMarquardtOptimizer(graph, values, lm)
-        values = opt.optimize()
-        iterations += int(opt.iterations())
-    final_error = float(graph.error(values))
+    for i in range(inp.n_nodes):
+        values.insert(B(i), gtsam.imuBias.ConstantBias(np.zeros(3), inp.bias_g_kf[int(np.searchsorted(inp.node, i))]))
+    return values
 
-    q_kf = matrix_to_quat(np.stack([values.atPose3(X(k)).rotation().matrix() for k in range(n_kf)]))
-    biases = [values.atConstantBias(B(i)) for i in range(n_nodes)]
-    bias_g = np.stack([b.gyroscope() for b in biases])[node]
-    def weak(g: Any) -> None:
+
+def _rotations(values: Any, n_kf: int) -> np.ndarray:
+    return np.stack([values.atPose3(X(k)).rotation().matrix() for k in range(n_kf)])
+
+
+def solve_nav(inp: NavInputs, params: SmootherParams) -> tuple[Any, Any, int, float, float]:
+    """LM on the navigation graph; with a speed, the body velocity is linearised at the
+    attitude model's solution, then renewed once from the navigation solution.
+    Returns (values, graph, iterations, initial error, final error)."""
+    base, p0 = nav_graph(inp, params)
+    values = nav_values(inp, p0)
+    lm = lm_params(params.max_iterations, params.nav_relative_error_tol)
+    t = inp.streams.t_s
+    where = f"{inp.streams.name}: {t[0]:.2f}-{t[-1]:.2f} s (navigation model)"
+    keys = np.arange(0, inp.kf.size, _aiding_every(params)) if inp.speed_kf is not None else np.zeros(0, np.int64)
+
+    def with_velocity(r_nb: np.ndarray) -> Any:
+        g = base.clone()
+        assert inp.speed_kf is not None
+        gf.add_body_velocity(g, inp.speed_kf, keys, r_nb, params)
+        return g
+
+    graph = with_velocity(quat_to_matrix(inp.first.q_nb_wxyz[inp.kf])) if keys.size else base
+    initial_error = float(graph.error(values))
+    values, iterations = optimize_lm(graph, values, lm, where)
+    if keys.size:
+        graph = with_velocity(_rotations(values, inp.kf.size))
+        values, its = optimize_lm(graph, values, lm, where)
+        iterations += its
+    return values, graph, iterations, initial_error, float(graph.error(values))
+
+
+def _nav_weak_priors(values: Any, n_kf: int, n_nodes: int, params: SmootherParams) -> Any:
+    def add(g: Any) -> None:
         pose_sigma = gtsam.noiseModel.Diagonal.Sigmas(np.r_[[10.0] * 3, [params.nav_weak_position_m] * 3])
         for k in range(n_kf):
             g.add(gtsam.PriorFactorPose3(X(k), values.atPose3(X(k)), pose_sigma))
@@ -253,41 +234,45 @@ def _nav_part(run: Run, params: SmootherParams, calibration: dict[str, Any] | No
         for i in range(n_nodes):
             g.add(gtsam.PriorFactorConstantBias(B(i), values.atConstantBias(B(i)),
                                                 gtsam.noiseModel.Isotropic.Sigma(6, 10.0)))
+    return add
 
-    marg = att.marginals(graph, values, weak)
-    cov = np.empty((n_kf, 3, 3))
-    for k in progress(range(n_kf), "smooth: nav sigma", total=n_kf, unit="kf"):
-        cov[k] = marg.marginalCovariance(X(k))[:3, :3]  # Pose3 tangent: rotation first
-    bias_sig_node = np.stack([np.sqrt(np.maximum(np.diag(marg.marginalCovariance(B(i)))[3:], 0.0))
-                              for i in range(n_nodes)])
-    jac = att._euler_jacobian(q_kf)
-    cov_rpy = np.einsum("kij,kjl,kml->kim", jac, cov, jac)
-    sig_kf = np.sqrt(np.maximum(np.diagonal(cov_rpy, axis1=1, axis2=2), 0.0))
-    owner = np.minimum(np.searchsorted(kf, np.arange(n), side="right") - 1, n_kf - 2)
-    q_out = att._dense(q_kf, omega, dt, kf, t, bias_g)
-    return att.SmootherResult(
-        t_s=t, q_nb_wxyz=q_out,
-        sigma_rpy_rad=np.column_stack([np.interp(t, t_kf, sig_kf[:, i]) for i in range(3)]),
-        gyro_bias_rad_s=bias_g[owner],
-        gyro_bias_sigma_rad_s=np.column_stack([np.interp(t, t_kf, bias_sig_node[node][:, i]) for i in range(3)]),
-        keyframe_t_s=t_kf, iterations=first.iterations + iterations,
+
+def solve_nav_part(run: Run, params: SmootherParams, calibration: Calibration,
+                   bias_start: np.ndarray | None) -> SmootherResult:
+    """Attitude model, then the navigation model from its solution, on one part."""
+    setup = part_setup(run, params, calibration, bias_start)
+    first = attitude_result(setup, solve_rounds(setup, params), params)
+    inp = _inputs(run, setup.streams, first, params)
+    values, graph, iterations, initial_error, final_error = solve_nav(inp, params)
+    s, kf, n_kf = inp.streams, inp.kf, inp.kf.size
+    q_kf = matrix_to_quat(_rotations(values, n_kf))
+    bias_g = np.stack([values.atConstantBias(B(i)).gyroscope() for i in range(inp.n_nodes)])[inp.node]
+    marg = marginals(graph, values, _nav_weak_priors(values, n_kf, inp.n_nodes, params), s.name)
+    cov = marginal_blocks(marg, [X(k) for k in range(n_kf)], 0, 3, "smooth: nav sigma")  # Pose3: rotation first
+    bias_sig = marginal_sigmas(marg, [B(i) for i in range(inp.n_nodes)], 3, 6)[inp.node]
+    return SmootherResult(
+        t_s=s.t_s, q_nb_wxyz=dense_attitude(q_kf, s.omega_b_rad_s, s.dt_s, kf, s.t_s, bias_g),
+        sigma_rpy_rad=interp_columns(s.t_s, inp.t_kf, rpy_sigma(q_kf, cov)),
+        gyro_bias_rad_s=bias_g[keyframe_owner(kf, s.n, n_kf - 2)],
+        gyro_bias_sigma_rad_s=interp_columns(s.t_s, inp.t_kf, bias_sig),
+        keyframe_t_s=inp.t_kf, iterations=first.iterations + iterations,
         initial_error=initial_error, final_error=final_error, speed_source=first.speed_source,
         hard_iron_ut=first.hard_iron_ut, hard_iron_sigma_ut=first.hard_iron_sigma_ut, field_n_ut=first.field_n_ut,
-        gyro_matrix=first.gyro_matrix,
-        lever_arm_m=first.lever_arm_m, model="nav", gyro_noise_rad_s_rthz=first.gyro_noise_rad_s_rthz,
-        gyro_noise_measured_rad_s_rthz=first.gyro_noise_measured_rad_s_rthz)
+        gyro_matrix=first.gyro_matrix, lever_arm_m=first.lever_arm_m, model="nav",
+        gyro_noise_rad_s_rthz=first.gyro_noise_rad_s_rthz,
+        gyro_noise_measured_rad_s_rthz=first.gyro_noise_measured_rad_s_rthz, bias0_source=first.bias0_source,
+        mag_states=first.mag_states)
 
 
 def smooth_nav(run: Run, params: SmootherParams | None = None,
-               calibration: dict[str, Any] | None = None) -> att.SmootherResult:
+               calibration: Calibration | dict[str, Any] | None = None) -> SmootherResult:
     """Smooth ``run`` with the navigation model (gaps and long runs as `smooth_attitude`)."""
-    return att.smooth_in_parts(run, params or SmootherParams(), calibration, _nav_part)
+    return smooth_in_parts(run, params or SmootherParams(), as_calibration(calibration), solve_nav_part)
 
 
-def smooth(run: Run, params: SmootherParams | None = None, calibration: dict[str, Any] | None = None,
-           model: str = "auto") -> att.SmootherResult:
+def smooth(run: Run, params: SmootherParams | None = None,
+           calibration: Calibration | dict[str, Any] | None = None, model: str = "auto") -> SmootherResult:
     """Smooth ``run`` with ``model`` = attitude | nav | auto (see `choose_model`)."""
-    chosen = choose_model(run, model)
-    if chosen == "nav":
+    if choose_model(run, model) == "nav":
         return smooth_nav(run, params, calibration)
-    return att.smooth_attitude(run, params, calibration)
+    return smooth_attitude(run, params, calibration)

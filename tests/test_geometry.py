@@ -114,3 +114,42 @@ def test_integrate_body_rate_constant_rate():
     omega = np.tile([0.0, 0.0, 0.1], (100, 1))
     q = g.integrate_body_rate([1, 0, 0, 0], omega, 0.01)
     np.testing.assert_allclose(np.degrees(g.quat_to_euler_zyx(q[-1])[0]), np.degrees(0.1), atol=1e-9)
+
+
+def test_triad_recovers_the_attitude_with_declination():
+    from ahrsref.geometry import quat_from_euler_zyx, quat_to_matrix, triad
+
+    r_nb = quat_to_matrix(quat_from_euler_zyx(2.5, 0.3, -0.7))
+    m_n = np.array([20.0, 0.0, 40.0])
+    down_b = r_nb.T @ np.array([0.0, 0.0, 1.0])
+    np.testing.assert_allclose(triad(down_b, r_nb.T @ m_n, 0.0), r_nb, atol=1e-12)
+    # declination: magnetic north 10 deg east of true north
+    rz = quat_to_matrix(quat_from_euler_zyx(np.radians(10.0), 0.0, 0.0))
+    np.testing.assert_allclose(triad(down_b, r_nb.T @ (rz @ m_n), np.radians(10.0)), r_nb, atol=1e-12)
+    # batched: the same for every row, and a field along down still gives a rotation
+    many = triad(np.tile(down_b, (4, 1)), np.tile(r_nb.T @ m_n, (4, 1)), 0.0)
+    np.testing.assert_allclose(many, np.broadcast_to(r_nb, (4, 3, 3)), atol=1e-12)
+    r_degenerate = triad(down_b, down_b * 40.0, 0.0)
+    np.testing.assert_allclose(r_degenerate @ r_degenerate.T, np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(r_degenerate @ down_b, [0.0, 0.0, 1.0], atol=1e-12)
+
+
+def test_skew_is_the_cross_product():
+    from ahrsref.geometry import skew
+
+    rng = np.random.default_rng(4)
+    a, b = rng.normal(size=(5, 3)), rng.normal(size=(5, 3))
+    np.testing.assert_allclose(np.einsum("nij,nj->ni", skew(a), b), np.cross(a, b), atol=1e-14)
+
+
+def test_running_product_equals_repeated_multiplication():
+    from ahrsref.geometry import quat_from_rotvec, quat_multiply, quat_running_product
+
+    rng = np.random.default_rng(5)
+    steps = quat_from_rotvec(rng.normal(scale=0.3, size=(50, 3)))
+    out = quat_running_product(steps)
+    ref = np.array([1.0, 0.0, 0.0, 0.0])
+    assert out.shape == (51, 4)
+    for i in range(50):
+        ref = quat_multiply(ref, steps[i])
+        np.testing.assert_allclose(out[i + 1], ref, atol=1e-12)

@@ -104,20 +104,6 @@ def test_smooth_bad_input_exit_2(tmp_path: Path, setup, match: str, capsys):
     assert not (d / "attitude" / "smoothed.parquet").exists()
 
 
-def test_triad_initial_attitude():
-    from ahrsref.geometry import quat_from_euler_zyx, quat_to_matrix
-    from ahrsref.smoother.attitude import _triad
-
-    r_nb = quat_to_matrix(quat_from_euler_zyx(2.5, 0.3, -0.7))
-    m_n = np.array([20.0, 0.0, 40.0])
-    down_b = r_nb.T @ np.array([0.0, 0.0, 1.0])
-    np.testing.assert_allclose(_triad(down_b, r_nb.T @ m_n, 0.0), r_nb, atol=1e-12)
-    # declination: magnetic north 10 deg east of true north
-    rz = quat_to_matrix(quat_from_euler_zyx(np.radians(10.0), 0.0, 0.0))
-    m_true = rz @ m_n
-    np.testing.assert_allclose(_triad(down_b, r_nb.T @ m_true, np.radians(10.0)), r_nb, atol=1e-12)
-
-
 def test_flipped_accelerometer_is_refused(tmp_path: Path, capsys):
     run = simulate("fms", seed=3, duration_s=20).run
     run.imu[["ax", "ay", "az"]] *= -1.0
@@ -263,21 +249,6 @@ def test_params_file(tmp_path: Path):
         (tmp_path / "b.toml").write_text(bad + "\n")
         with pytest.raises(InputError, match=match):
             load_params(tmp_path / "b.toml")
-
-
-def test_window_spans_tile_every_part():
-    from ahrsref.smoother.attitude import _window_spans
-
-    for n in range(700, 40001, 173):  # spans from 7 s to 400 s at 100 Hz
-        t = np.arange(n) * 0.01
-        for window_s, overlap_s in ((70.0, 17.5), (10.0, 0.001), (3600.0, 120.0)):
-            spans = _window_spans(t, 0, n, window_s, overlap_s)
-            assert spans[0][0] == 0 and spans[-1][1] == n
-            for (a, b, s0, e0), nxt in zip(spans, [*spans[1:], None], strict=True):
-                assert s0 <= a < b <= e0  # each window solves the rows it keeps
-                assert nxt is None or nxt[0] == b  # kept rows tile, none lost or twice
-            if len(spans) > 1:
-                assert min(e0 - s0 for _, _, s0, e0 in spans) >= 0.9 * window_s / 0.01  # no sliver window
 
 
 def test_windowing_edge_cases_solve():

@@ -1,0 +1,120 @@
+"""A run solved part by part: split at gaps, long parts in overlapping windows, results stitched.
+
+The run is split at time-stamp gaps longer than ``gap_split_s`` (each part is
+solved on its own: no factor bridges missing data), and parts longer than
+``window_s`` are solved in windows overlapping by ``window_overlap_s``,
+stitched at the middle of each overlap (memory stays bounded, cost linear);
+each window starts its bias where the previous one left it. Parts too short to
+smooth are left NaN, with a warning.
+"""
+
+from __future__ import annotations
+
+import itertools
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from ahrsref.calibration.model import Calibration
+from ahrsref.datasets.run import Run
+from ahrsref.errors import AhrsrefWarning, InputError
+from ahrsref.progress import progress
+from ahrsref.smoother.params import SmootherParams
+from ahrsref.smoother.result import SmootherResult, concat, nan_result
+
+#: Most keyframes one window may hold: the navigation model has two variables a
+#: keyframe, and GTSAM's COLAMD ordering (which Marginals uses) overflows the
+#: stack near 120k variables (a segfault, GTSAM_NOTES pitfall 6).
+MAX_WINDOW_KEYFRAMES = 40_000
+
+#: ``solve_part(run, params, calibration, bias_start)``: one gap-free part or window.
+PartSolver = Callable[[Run, SmootherParams, Calibration, "np.ndarray | None"], SmootherResult]
+
+
+@dataclass(frozen=True)
+class Window:
+    """Rows [keep_from, keep_to) are kept from the solve of rows [solve_from, solve_to) (None: too short)."""
+
+    keep_from: int
+    keep_to: int
+    solve_from: int | None
+    solve_to: int | None
+    part: int
+
+
+def plan_windows(run: Run, params: SmootherParams) -> list[Window]:
+    """The windows of ``run`` in time order (see the module docs)."""
+    t = run.t_s
+    cuts = np.flatnonzero(np.diff(t) > params.gap_split_s) + 1
+    bounds = np.concatenate([[0], cuts, [t.size]])
+    if cuts.size:
+        listed = ", ".join(f"{t[c - 1]:.2f}-{t[c]:.2f} s" for c in cuts[:5])
+        warnings.warn(f"{run.name}: {cuts.size} gap(s) longer than {params.gap_split_s:g} s ({listed}); "
+                      "smoothed as separate parts", AhrsrefWarning, stacklevel=3)
+    # cap a window's keyframes at the keyframe rate the sample rate really gives
+    step = max(1, round(run.sample_rate_hz / params.keyframe_rate_hz))
+    window_s = min(params.window_s, MAX_WINDOW_KEYFRAMES * step / run.sample_rate_hz)
+    overlap_s = min(params.window_overlap_s, 0.25 * window_s)
+    windows: list[Window] = []
+    for part, (a, b) in enumerate(itertools.pairwise(bounds)):
+        a, b = int(a), int(b)
+        if t[b - 1] - t[a] < 2.0 / params.keyframe_rate_hz or b - a < 4:
+            windows.append(Window(a, b, None, None, part))
+            continue
+        windows.extend(Window(k0, k1, s0, s1, part) for k0, k1, s0, s1 in window_spans(t, a, b, window_s, overlap_s))
+    return windows
+
+
+def smooth_in_parts(run: Run, params: SmootherParams, calibration: Calibration,
+                    solve_part: PartSolver) -> SmootherResult:
+    """Solve ``run`` window by window with ``solve_part`` and stitch the results."""
+    if run.mag is None:
+        raise InputError(f"{run.name}: no magnetometer (mag.parquet): the attitude model needs it for heading")
+    t = run.t_s
+    if run.duration_s < 2.0 / params.keyframe_rate_hz:
+        raise InputError(f"{run.name}: {run.duration_s:.3f} s of data is too short to smooth")
+    windows = plan_windows(run, params)
+    parts: list[tuple[SmootherResult, int, int]] = []
+    bias_prev: np.ndarray | None = None
+    for w, win in enumerate(progress(windows, "smooth: windows", total=len(windows), unit="window")):
+        a, b, s0, e0 = win.keep_from, win.keep_to, win.solve_from, win.solve_to
+        if s0 is None or e0 is None:
+            warnings.warn(f"{run.name}: {t[b - 1] - t[a]:.2f} s between gaps is too short to smooth; "
+                          "left NaN", AhrsrefWarning, stacklevel=2)
+            parts.append((nan_result(t[a:b]), 0, b - a))
+            bias_prev = None
+            continue
+        sub_run = run if (s0, e0) == (0, t.size) else run.slice(s0, e0)
+        res = solve_part(sub_run, params, calibration, bias_prev)
+        parts.append((res, a - s0, b - s0))
+        nxt = windows[w + 1] if w + 1 < len(windows) else None
+        # the next window of the same part starts inside this one: hand over the bias there
+        bias_prev = (res.gyro_bias_rad_s[min(nxt.solve_from - s0, e0 - s0 - 1)]
+                     if nxt is not None and nxt.part == win.part and nxt.solve_from is not None else None)
+    return concat(parts, t)
+
+
+def window_spans(t: np.ndarray, a: int, b: int, window_s: float,
+                  overlap_s: float) -> list[tuple[int, int, int, int]]:
+    """Windows over rows [a, b): (keep_from, keep_to, solve_from, solve_to) each.
+
+    Windows are ``window_s`` long, start ``window_s - overlap_s`` apart, and
+    the last one ends at the part's end (so none is a sliver); each keeps the
+    rows between the middles of its overlaps, so the kept rows tile [a, b).
+    """
+    t_end = float(t[b - 1])
+    starts = [float(t[a])]
+    while starts[-1] + window_s < t_end:
+        nxt = starts[-1] + window_s - overlap_s
+        if nxt + window_s >= t_end:
+            nxt = t_end - window_s  # the last window: anchored to the end
+        starts.append(nxt)
+    solve_from = [min(max(int(np.searchsorted(t, s0, side="left")), a), b - 1) for s0 in starts]
+    solve_to = [min(int(np.searchsorted(t, s0 + window_s, side="right")), b) for s0 in starts]
+    solve_to[-1] = b
+    mids = [int(np.searchsorted(t, 0.5 * (starts[w + 1] + starts[w] + window_s))) for w in range(len(starts) - 1)]
+    keep = [a, *mids, b]
+    return [(keep[w], keep[w + 1], solve_from[w], solve_to[w]) for w in range(len(starts))
+            if keep[w] < keep[w + 1]]

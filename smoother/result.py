@@ -1,0 +1,140 @@
+"""The smoother's result: per-sample attitude, sigma and bias, and how parts are joined.
+
+Per-sample sigma: the marginal covariance of each keyframe's rotation (body
+frame, GTSAM's right perturbation) mapped to roll, pitch and yaw through the
+ZYX Euler Jacobian, interpolated linearly between keyframes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ahrsref.geometry import quat_from_rotvec, quat_multiply, quat_to_euler_zyx
+
+
+@dataclass
+class SmootherResult:
+    """What the smoother estimated.
+
+    Attributes:
+        t_s: (N,) IMU sample times [s].
+        q_nb_wxyz: (N, 4) smoothed attitude body -> NED.
+        sigma_rpy_rad: (N, 3) 1-sigma of roll, pitch, yaw [rad].
+        gyro_bias_rad_s: (N, 3) estimated gyro bias (piecewise constant per keyframe);
+            with no Earth-rate model it holds the true bias plus the Earth rate in the body.
+        gyro_bias_sigma_rad_s: (N, 3) 1-sigma of that bias (marginals, interpolated).
+        keyframe_t_s: (K,) keyframe times [s].
+        iterations: optimiser iterations; initial_error, final_error: graph errors.
+        speed_source: where the centripetal correction's speed came from, or "none".
+        hard_iron_ut, field_n_ut: (3,) residual hard iron (on top of any
+            calibration) and nav-frame field [uT], graph states with
+            ``mag_states`` (and/or refitted by ``hard_iron_rounds``); NaN when
+            not estimated. hard_iron_sigma_ut: (3,) 1-sigma of that hard iron
+            (marginals; NaN without ``mag_states``).
+        gyro_matrix: (3, 3) gyro correction (I + E) fitted by ``gyro_scale_rounds``.
+        lever_arm_m: (3,) lever arm fitted by ``lever_arm_rounds`` (zero when not fitted).
+        For a run solved in parts, these four come from the longest part.
+        model: the model that produced it (attitude or nav).
+        gyro_noise_rad_s_rthz: the gyro density the graph used; and the white
+            noise measured over the starting rest (NaN without one).
+        bias0_source: where the first part's initial bias came from (calibration,
+            rest, previous window, zero); mag_states: whether the hard iron and the
+            field were graph states (the longest part's decision).
+    """
+
+    t_s: np.ndarray
+    q_nb_wxyz: np.ndarray
+    sigma_rpy_rad: np.ndarray
+    gyro_bias_rad_s: np.ndarray
+    gyro_bias_sigma_rad_s: np.ndarray
+    keyframe_t_s: np.ndarray
+    iterations: int
+    initial_error: float
+    final_error: float
+    speed_source: str
+    hard_iron_ut: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    field_n_ut: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    hard_iron_sigma_ut: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    gyro_matrix: np.ndarray = field(default_factory=lambda: np.eye(3))
+    lever_arm_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    model: str = "attitude"
+    gyro_noise_rad_s_rthz: float = float("nan")
+    gyro_noise_measured_rad_s_rthz: float = float("nan")
+    bias0_source: str = "zero"
+    mag_states: bool = False
+
+    def table(self) -> Any:
+        """The ``attitude/smoothed`` table (with bias columns ``bias_gx..`` [rad/s])."""
+        import pandas as pd
+
+        q, s, b = self.q_nb_wxyz, self.sigma_rpy_rad, self.gyro_bias_rad_s
+        return pd.DataFrame({
+            "t": self.t_s, "qw": q[:, 0], "qx": q[:, 1], "qy": q[:, 2], "qz": q[:, 3],
+            "sigma_roll": s[:, 0], "sigma_pitch": s[:, 1], "sigma_yaw": s[:, 2],
+            "bias_gx": b[:, 0], "bias_gy": b[:, 1], "bias_gz": b[:, 2],
+        })
+
+
+def euler_jacobian(q: np.ndarray) -> np.ndarray:
+    """d(roll, pitch, yaw)/d(body-frame perturbation) (K, 3, 3), numerically."""
+    eps = 1e-6
+    base = quat_to_euler_zyx(q)[:, ::-1]
+    jac = np.empty((q.shape[0], 3, 3))
+    for i in range(3):
+        d = np.zeros(3)
+        d[i] = eps
+        e = quat_to_euler_zyx(quat_multiply(q, quat_from_rotvec(d)))[:, ::-1]
+        diff = e - base
+        diff = (diff + np.pi) % (2 * np.pi) - np.pi
+        jac[:, :, i] = diff / eps
+    return jac
+
+
+def rpy_sigma(q_kf: np.ndarray, cov_kf: np.ndarray) -> np.ndarray:
+    """(K, 3) 1-sigma of roll, pitch, yaw [rad] from body-frame rotation covariances (K, 3, 3)."""
+    jac = euler_jacobian(q_kf)
+    cov_rpy = np.einsum("kij,kjl,kml->kim", jac, cov_kf, jac)
+    out: np.ndarray = np.sqrt(np.maximum(np.diagonal(cov_rpy, axis1=1, axis2=2), 0.0))
+    return out
+
+
+def interp_columns(t: np.ndarray, t_kf: np.ndarray, values_kf: np.ndarray) -> np.ndarray:
+    """(N, D): each column of ``values_kf`` (K, D) interpolated linearly to ``t``."""
+    return np.column_stack([np.interp(t, t_kf, values_kf[:, i]) for i in range(values_kf.shape[1])])
+
+
+def nan_result(t: np.ndarray) -> SmootherResult:
+    nan3 = np.full((t.size, 3), np.nan)
+    return SmootherResult(t_s=t, q_nb_wxyz=np.full((t.size, 4), np.nan), sigma_rpy_rad=nan3,
+                          gyro_bias_rad_s=nan3, gyro_bias_sigma_rad_s=nan3, keyframe_t_s=np.zeros(0),
+                          iterations=0, initial_error=0.0, final_error=0.0, speed_source="none")
+
+
+def concat(parts: list[tuple[SmootherResult, int, int]], t: np.ndarray) -> SmootherResult:
+    """Join (result, first, last) pieces: rows first..last-1 of each result, in order."""
+    def cat(name: str) -> np.ndarray:
+        return np.concatenate([getattr(r, name)[a:b] for r, a, b in parts])
+
+    out = SmootherResult(
+        t_s=t, q_nb_wxyz=cat("q_nb_wxyz"), sigma_rpy_rad=cat("sigma_rpy_rad"),
+        gyro_bias_rad_s=cat("gyro_bias_rad_s"), gyro_bias_sigma_rad_s=cat("gyro_bias_sigma_rad_s"),
+        keyframe_t_s=np.concatenate([r.keyframe_t_s[(r.keyframe_t_s >= r.t_s[a]) & (r.keyframe_t_s <= r.t_s[b - 1])]
+                                     for r, a, b in parts]),
+        iterations=sum(r.iterations for r, _, _ in parts),
+        initial_error=sum(r.initial_error for r, _, _ in parts),
+        final_error=sum(r.final_error for r, _, _ in parts),
+        speed_source=next((r.speed_source for r, _, _ in parts if r.speed_source != "none"), "none"))
+    longest = max(parts, key=lambda p: p[2] - p[1])[0]
+    out.hard_iron_ut, out.field_n_ut = longest.hard_iron_ut, longest.field_n_ut
+    out.hard_iron_sigma_ut = longest.hard_iron_sigma_ut
+    out.gyro_matrix, out.lever_arm_m = longest.gyro_matrix, longest.lever_arm_m
+    out.model = longest.model
+    out.gyro_noise_rad_s_rthz = longest.gyro_noise_rad_s_rthz
+    out.gyro_noise_measured_rad_s_rthz = parts[0][0].gyro_noise_measured_rad_s_rthz
+    out.bias0_source, out.mag_states = parts[0][0].bias0_source, longest.mag_states
+    if out.q_nb_wxyz.shape[0] != t.size:  # pragma: no cover - a bug, not a user error
+        raise AssertionError("stitched result does not cover the run")
+    return out

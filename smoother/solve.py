@@ -1,0 +1,118 @@
+"""Solving a graph: Levenberg-Marquardt set up once, a Python-driven Gauss-Newton
+for graphs with Python factors, and marginal covariances with a fallback.
+
+Every GTSAM failure here becomes a `SolverError` naming the run and the time
+span of the part (no GTSAM traceback reaches a user).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import gtsam
+import numpy as np
+
+from ahrsref.errors import AhrsrefError
+
+
+class SolverError(AhrsrefError):
+    """GTSAM could not solve a part of a run (the message names the run and its time span)."""
+
+
+def lm_params(max_iterations: int, relative_error_tol: float) -> Any:
+    """``LevenbergMarquardtParams`` with METIS ordering (COLAMD overflows the stack
+    near 120k variables: GTSAM_NOTES pitfall 6)."""
+    lm = gtsam.LevenbergMarquardtParams()
+    lm.setOrderingType("METIS")
+    lm.setMaxIterations(max_iterations)
+    lm.setRelativeErrorTol(relative_error_tol)
+    return lm
+
+
+def optimize_lm(graph: Any, values: Any, lm: Any, where: str) -> tuple[Any, int]:
+    """(values, iterations) of LM from ``values``; ``where`` names the part in errors."""
+    try:
+        opt = gtsam.LevenbergMarquardtOptimizer(graph, values, lm)
+        out = opt.optimize()
+    except RuntimeError as exc:
+        raise SolverError(f"{where}: the optimiser failed ({str(exc).splitlines()[0] if str(exc) else exc})") from None
+    return out, int(opt.iterations())
+
+
+def _damp(lin: Any, values: Any) -> None:
+    """Unit priors on every variable's step (rotations, biases, hard iron: 3; the field: 2)."""
+    for key in values.keys():
+        n = 3 if gtsam.Symbol(key).chr() in (ord("x"), ord("b"), ord("h")) else 2
+        lin.add(gtsam.JacobianFactor(key, np.eye(n), np.zeros(n), gtsam.noiseModel.Isotropic.Sigma(n, 1.0)))
+
+
+def gauss_newton(graph: Any, values: Any, max_iterations: int, relative_error_tol: float) -> tuple[Any, int]:
+    """Minimise ``graph`` from ``values`` by Gauss-Newton (METIS ordering), halving
+    a step that raises the error; stop when an iteration lowers it by less than
+    ``relative_error_tol`` of itself. Returns (values, iterations).
+
+    Python ``CustomFactor`` callbacks cost far less here than inside GTSAM's
+    optimisers, which copy the Values for each call (GTSAM_NOTES pitfall 5).
+    """
+    ordering = gtsam.Ordering.MetisNonlinearFactorGraph(graph)
+    err = float(graph.error(values))
+    its = 0
+    while its < max_iterations:
+        its += 1
+        lin = graph.linearize(values)
+        try:
+            delta = lin.optimize(ordering)
+        except RuntimeError:  # indeterminate (a direction only robust-down-weighted factors touch): damp it
+            _damp(lin, values)
+            try:
+                delta = lin.optimize(ordering)
+            except RuntimeError:
+                break
+        for _ in range(8):
+            trial = values.retract(delta)
+            new = float(graph.error(trial))
+            if new <= err:
+                break
+            delta.scaleInPlace(0.5)
+        else:
+            break  # no step lowers the error: at the minimum to rounding
+        values, old, err = trial, err, new
+        if old - err <= relative_error_tol * old:
+            break
+    return values, its
+
+
+def marginals(graph: Any, values: Any, weak_priors: Callable[[Any], None], where: str = "smoother") -> Any:
+    """``gtsam.Marginals``, falling back to a graph with very weak priors.
+
+    LM's damping solves graphs whose Hessian is nearly singular (a direction
+    only robust-down-weighted factors touch); ``Marginals`` then raises an
+    indeterminate-system error. ``weak_priors(graph)`` adds priors far weaker
+    than any data, so such a direction gets a large, honest sigma instead.
+    """
+    try:
+        return gtsam.Marginals(graph, values)
+    except RuntimeError:
+        regularised = gtsam.NonlinearFactorGraph(graph)
+        weak_priors(regularised)
+        try:
+            return gtsam.Marginals(regularised, values)
+        except RuntimeError as exc:
+            raise SolverError(f"{where}: the covariance is indeterminate even with weak priors "
+                              f"({str(exc).splitlines()[0] if str(exc) else exc})") from None
+
+
+def marginal_blocks(marg: Any, keys: list[int], lo: int, hi: int, desc: str) -> np.ndarray:
+    """(len(keys), hi - lo, hi - lo): the [lo:hi, lo:hi] block of each key's marginal covariance."""
+    from ahrsref.progress import progress
+
+    out = np.empty((len(keys), hi - lo, hi - lo))
+    for i, key in enumerate(progress(keys, desc, total=len(keys), unit="kf")):
+        out[i] = marg.marginalCovariance(key)[lo:hi, lo:hi]
+    return out
+
+
+def marginal_sigmas(marg: Any, keys: list[int], lo: int, hi: int) -> np.ndarray:
+    """(len(keys), hi - lo): 1-sigma of the [lo:hi] entries of each key's marginal."""
+    return np.stack([np.sqrt(np.maximum(np.diag(marg.marginalCovariance(k))[lo:hi], 0.0)) for k in keys])
