@@ -1,107 +1,82 @@
-"""Parameters of the replayed EKF (`ahrsref.filters.ekf`): one frozen dataclass, readable from TOML."""
+"""Parameters of the replayed EKF (`ahrsref.filters.ekf`): one frozen dataclass, readable from TOML.
+
+Each field is declared once (`ahrsref.config.param`): default, unit, physical
+range (outside it the filter divides by ~0 or never moves) and meaning; the
+README's EKF table is rendered from them.
+"""
 
 from __future__ import annotations
 
-import dataclasses
-import math
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
-from ahrsref.config import read_toml
-from ahrsref.errors import InputError
+from ahrsref.config import check_fields, load_dataclass, load_toml_dataclass, param
+
+_EVERY = (1, 1000)  # use every n-th sample: 1 (all) to 1000
 
 
 @dataclass(frozen=True)
 class EkfParams:
-    """Parameters of the replayed EKF.
-
-    Attributes:
-        gyro_noise_rad_s_rthz: gyro white noise density [rad/s/sqrt(Hz)]. Default 3e-4.
-        gyro_bias_rw_rad_s_rts: gyro bias random walk [rad/s/sqrt(s)]. Default 1e-5.
-        initial_bias_sigma_rad_s: 1-sigma of the initial bias [rad/s]. Default 0.005 (1000 deg/h).
-        initial_attitude_sigma_rad: 1-sigma of the initial attitude error [rad]. Default 0.1.
-        sigma_accel_rad: sigma of the measured gravity direction [rad]. Default 0.05.
-        accel_update_every: use every n-th accelerometer sample. Default 1.
-        gslave: enable the G-slave mode. Default True.
-        gslave_accel_m_s2: | |f| - g | above which G-slave engages [m/s^2]. Default 0.3.
-        gslave_rate_rad_s: |omega| above which G-slave engages [rad/s]. Default 0.01
-            (0.57 deg/s: the fms turns peak at 2 deg/s; at 0.05 it never engaged there and
-            the turn roll error without a speed was 0.93 deg RMS, at 0.01 0.09 deg).
-        gslave_factor: accelerometer sigma multiplier while engaged. Default 30.
-        use_speed: remove the centripetal term with a known forward speed. Default True.
-        sigma_mag_rad: sigma of the magnetometer heading [rad]. Default 0.05.
-        mag_update_every: use every n-th magnetometer sample. Default 1.
-        mag_gate_sigmas: skip heading innovations beyond this many sigmas (after
-            `MAG_REACQUIRE` = 200 in a row the next one is taken: a filter whose
-            heading sigma collapsed would otherwise never recover). Default 5.
-        declination_deg: magnetic declination [deg] (magnetic north east of true);
-            NaN takes meta.magnetic.declination_deg (0 without it). Default NaN.
-        init_s: seconds of data averaged for the initial TRIAD attitude. Default 1.
+    """Parameters of the replayed EKF: a multiplicative EKF on the quaternion error
+    and the gyro bias, updated with the gravity direction (its sigma multiplied by
+    ``gslave_factor`` while G-slave is engaged) and the magnetometer heading (gated
+    at ``mag_gate_sigmas``). Units, ranges and defaults: the declarations below.
     """
 
-    gyro_noise_rad_s_rthz: float = 3e-4
-    gyro_bias_rw_rad_s_rts: float = 1e-5
-    initial_bias_sigma_rad_s: float = 0.005
-    initial_attitude_sigma_rad: float = 0.1
-    sigma_accel_rad: float = 0.05
-    accel_update_every: int = 1
-    gslave: bool = True
-    gslave_accel_m_s2: float = 0.3
-    gslave_rate_rad_s: float = 0.01
-    gslave_factor: float = 30.0
-    use_speed: bool = True
-    sigma_mag_rad: float = 0.05
-    mag_update_every: int = 1
-    mag_gate_sigmas: float = 5.0
-    declination_deg: float = float("nan")
-    init_s: float = 1.0
+    KIND: ClassVar[str] = "EKF parameter"
+
+    gyro_noise_rad_s_rthz: float = param(
+        3e-4, unit="rad/s/sqrt(Hz)", lo=1e-7, hi=1.0, doc="gyro white noise density")
+    gyro_bias_rw_rad_s_rts: float = param(
+        1e-5, unit="rad/s/sqrt(s)", lo=1e-10, hi=1e-1, doc="gyro bias random walk")
+    initial_bias_sigma_rad_s: float = param(
+        0.005, unit="rad/s", lo=1e-7, hi=1.0, doc="1-sigma of the initial bias (0.005: 1000 deg/h)")
+    initial_attitude_sigma_rad: float = param(
+        0.1, unit="rad", lo=1e-5, hi=4.0, doc="1-sigma of the initial attitude error")
+    sigma_accel_rad: float = param(
+        0.05, unit="rad", lo=3e-3, hi=10.0, doc="sigma of the measured gravity direction")
+    accel_update_every: int = param(
+        1, unit="samples", lo=_EVERY[0], hi=_EVERY[1], doc="use every n-th accelerometer sample")
+    gslave: bool = param(True, unit="-", doc="enable the G-slave mode")
+    gslave_accel_m_s2: float = param(
+        0.3, unit="m/s^2", lo=1e-3, hi=100.0, doc="| |f| - g | above which G-slave engages")
+    gslave_rate_rad_s: float = param(
+        0.01, unit="rad/s", lo=1e-5, hi=100.0,
+        doc="|omega| above which G-slave engages (0.01 rad/s = 0.57 deg/s: the fms turns peak at 2 deg/s; "
+            "at 0.05 it never engaged there and the turn roll error without a speed was 0.93 deg RMS, at "
+            "0.01 0.09 deg)")
+    gslave_factor: float = param(
+        30.0, unit="-", lo=1.0, hi=1e6, doc="accelerometer sigma multiplier while G-slave is engaged")
+    use_speed: bool = param(
+        True, unit="-", doc="remove the centripetal term (and du/dt) with a known forward speed")
+    sigma_mag_rad: float = param(
+        0.05, unit="rad", lo=5e-3, hi=10.0, doc="sigma of the magnetometer heading")
+    mag_update_every: int = param(
+        1, unit="samples", lo=_EVERY[0], hi=_EVERY[1], doc="use every n-th magnetometer sample")
+    mag_gate_sigmas: float = param(
+        5.0, unit="sigma", lo=1.0, hi=1e6,
+        doc="skip heading innovations beyond this many sigmas (after `MAG_REACQUIRE` = 200 in a row the "
+            "next one is taken: a filter whose heading sigma collapsed would otherwise never recover)")
+    declination_deg: float = param(
+        float("nan"), unit="deg", lo=-180.0, hi=180.0, nan_ok=True,
+        doc="magnetic declination (magnetic north east of true); NaN takes meta.magnetic.declination_deg "
+            "(0 without it)")
+    init_s: float = param(
+        1.0, unit="s", lo=1e-3, hi=600.0, doc="seconds of data averaged for the initial TRIAD attitude")
+
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
-#: The physical range each field must lie in (outside it the filter divides by ~0 or
-#: never moves); declination in degrees either way.
-RANGES: dict[str, tuple[float, float]] = {
-    "gyro_noise_rad_s_rthz": (1e-7, 1.0), "gyro_bias_rw_rad_s_rts": (1e-10, 1e-1),
-    "initial_bias_sigma_rad_s": (1e-7, 1.0), "initial_attitude_sigma_rad": (1e-5, 4.0),
-    "sigma_accel_rad": (3e-3, 10.0), "accel_update_every": (1, 1000), "gslave_accel_m_s2": (1e-3, 100.0),
-    "gslave_rate_rad_s": (1e-5, 100.0), "gslave_factor": (1.0, 1e6), "sigma_mag_rad": (5e-3, 10.0),
-    "mag_update_every": (1, 1000), "mag_gate_sigmas": (1.0, 1e6), "declination_deg": (-180.0, 180.0),
-    "init_s": (1e-3, 600.0),
-}
-
-
-def check_params(values: dict[str, Any], src: str) -> EkfParams:
+def check_params(values: Mapping[str, Any], src: str) -> EkfParams:
     """An `EkfParams` from a mapping of field values, each checked (InputError)."""
-    known = {f.name for f in dataclasses.fields(EkfParams)}
-    default = EkfParams()
-    out: dict[str, Any] = {}
-    for key, val in values.items():
-        if key not in known:
-            raise InputError(f"{src}: unknown EKF parameter {key!r} (known: {', '.join(sorted(known))})")
-        d = getattr(default, key)
-        if isinstance(d, bool):
-            if not isinstance(val, bool):
-                raise InputError(f"{src}: {key} = {val!r}, expected true or false")
-        elif isinstance(val, bool) or not isinstance(val, int | float):
-            raise InputError(f"{src}: {key} = {val!r}, expected a number")
-        elif key == "declination_deg" and isinstance(val, float) and math.isnan(val):
-            pass  # NaN: take meta's
-        else:
-            lo, hi = RANGES[key]
-            if not (math.isfinite(val) and lo <= val <= hi):
-                what = "a positive number" if val <= 0 and lo > 0 else f"a value in [{lo:g}, {hi:g}]"
-                raise InputError(f"{src}: {key} = {val!r}, expected {what}")
-            if isinstance(d, int):
-                if int(val) != val:
-                    raise InputError(f"{src}: {key} = {val!r}, expected a whole number")
-                val = int(val)
-        out[key] = val
-    return dataclasses.replace(default, **out)
+    return load_dataclass(EkfParams, values, src)
 
 
 def load_params(path: str | os.PathLike[str] | None) -> EkfParams:
     """Defaults, with the fields a TOML file gives replaced (checked)."""
     if path is None:
         return EkfParams()
-    return check_params(read_toml(Path(path), "EKF parameters"), str(path))
+    return load_toml_dataclass(EkfParams, path, "EKF parameters")

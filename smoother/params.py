@@ -1,253 +1,268 @@
-"""Parameters of the attitude smoother: one frozen dataclass, readable from TOML."""
+"""Parameters of the attitude smoother: one frozen dataclass, readable from TOML.
+
+Each field is declared once (`ahrsref.config.param`): its default, unit, range
+and meaning live there, and README.md's smoother table is rendered from them.
+"""
 
 from __future__ import annotations
 
-import dataclasses
-import math
 import os
 from dataclasses import dataclass
-from pathlib import Path
+from typing import ClassVar, Literal
 
-from ahrsref.config import read_toml
-from ahrsref.errors import InputError
+from ahrsref.config import check_fields, load_toml_dataclass, param
+
+_RATE_RAD_S = "rad/s"
+_WINDOW = (0.1, 600.0)  # [s]: a window holds at least a few samples and at most ten minutes of motion
+_ROUNDS = (0, 20)  # refit rounds: 0 (off) to 20 (each costs a full solve)
 
 
 @dataclass(frozen=True)
 class SmootherParams:
-    """Noise model and structure of the attitude factor graph.
+    """Noise model and structure of the attitude and navigation factor graphs.
 
-    Attributes:
-        keyframe_rate_hz: rotation keyframes per second. Default 10 (the
-            GTSAM notes measured no gain from 100 Hz at 10x the cost).
-        gyro_noise_rad_s_rthz: gyro noise density [rad/s/sqrt(Hz)] of the
-            AHRSFactor's preintegration covariance (N^2): a floor that also
-            carries the gyro's unmodelled errors; the white noise measured over a
-            starting rest replaces it when larger. Default 1e-3 (BROAD: 6x its
-            white noise did best).
-        gyro_scale_error: gyro scale-factor and misalignment error as a fraction of
-            the rate (1-sigma), modelled as extra white noise of density
-            k |omega| sqrt(dt) over each keyframe interval dt. Default 0.01 (1 %).
-        bias_rw_rad_s_rts: gyro-bias random walk [rad/s/sqrt(s)]: between
-            keyframes dt apart the bias may move sigma = K sqrt(dt). Default 1e-4.
-        bias_interval_s: time between gyro-bias states [s]; keyframes in between
-            share one. Default 1 (the bias of this sensor class moves far slower).
-        bias_prior_rad_s: sigma of the prior on the first bias [rad/s]. Default
-            0.01 (2000 deg/h: weak).
-        gravity_window_s: length of the centred window over which the specific
-            force is averaged in the (gyro-propagated) nav frame [s]. Default 2.
-        gravity_sigma_rad: sigma of the averaged gravity direction at rest
-            [rad]. Default 0.01.
-        gravity_sigma_per_m_s2: sigma added per m/s^2 of | |f_avg| - g | [rad per
-            m/s^2]. Default 0.05.
-        gravity_sigma_per_rad_s: sigma added per rad/s of mean |omega| in the
-            window [rad per rad/s] (the offline G-slave). Default 0.02.
-        gravity_sigma_per_spread: sigma added per m/s^2 of RMS spread of the
-            nav-frame specific force inside the window [rad per m/s^2]: a window
-            of hand or vehicle accelerations averages worse. Default 0.
-        refined_gravity_window_s, refined_mag_window_s: the windows [s] used
-            once a solution exists (``window_rounds``), averaged in its attitude
-            instead of the raw gyro's. Defaults 8 and 2.
-        gravity_huber_k: Huber threshold of the gravity factors [sigmas]. Default 1.345.
-        mag_window_s: window of the magnetometer average [s]. Default 2.
-        mag_sigma_rad: sigma of the horizontal field direction [rad]. Default 0.05.
-        mag_cauchy_k: Cauchy threshold of the magnetometer factors [sigmas]. Default 1.
-        gyro_scale_rounds: how many times the gyro scale/misalignment matrix is
-            re-fitted from a solution and the graph solved again (0: never).
-            Default 0: on BROAD the errors it fits are below 1 % (2.4 % at
-            most, trial 21) and refitting did not lower the error.
-        gyro_scale_baseline_s: the span [s] over which the solution's rotation
-            is compared with the gyro's to fit that matrix. Default 10.
-        lever_arm_rounds: how many times a lever arm r (the accelerometer's offset
-            from the centre the body rotates about) is fitted to the solved
-            attitude and its acceleration omega x (omega x r) + alpha x r removed
-            from the specific force before solving again. Default 1.
-        lever_arm_prior_m: sigma of the zero-mean prior on r [m]. Default 0.5.
-        hard_iron_rounds: how many times a residual hard iron (and the field in
-            the nav frame) is fitted to the solved attitudes and removed from the
-            magnetometer before solving again. Default 1.
-        hard_iron_prior_ut: sigma of the zero-mean prior on that hard iron [uT].
-            Default 1 (a loose one lets a run with little rotation push it astray).
-        mag_states: ``on``: the hard iron (body, uT) and the field (horizontal
-            and down components, so the dip) are graph variables, with
-            ahrsref's own factors (smoother/factors.py); ``off``: the field is
-            taken as calibrated and only its horizontal direction is used;
-            ``auto`` (default): ``on`` unless the magnetometer is calibrated (a
-            calibration with ``mag.hard_iron_uT`` whose ``coverage`` is not
-            ``poor``, or meta.json ``magnetometer_calibrated: true``). Measured: on uncalibrated
-            simulated runs (hard iron [12, -7, 4] uT) ``on`` takes the heading
-            RMS from 13-27 deg to 0.04-0.22 deg; on BROAD, whose field is
-            calibrated, a free residual hard iron made the mean total worse
-            (1.53 -> 2.03 deg at a 1 uT prior, 5.09 at 20 uT): where the motion
-            cannot separate it from heading, it trades against the heading.
-        mag_state_rate_hz: how often [Hz] those (Python) magnetometer factors
-            are placed; their sigma is scaled by sqrt(keyframe rate / this) so
-            they carry the information of one factor a keyframe. Default 1.
-        mag_vertical_sigma_ut: sigma of the field's down component against
-            the accelerometer's down [uT] (Huber). Default 1.
-        hard_iron_prior_uncalibrated_ut: sigma of the zero-mean hard-iron prior
-            of an uncalibrated magnetometer [uT]; with a calibration,
-            ``hard_iron_prior_ut`` holds the residual. Default 20.
-        window_rounds: how many times the gravity and field windows are
-            re-averaged in the solved attitude (instead of the raw gyro's dead
-            reckoning) and the graph solved again. Default 1.
-        use_speed: remove the centripetal term omega x v_b from the specific
-            force when the run has aiding/speed or meta.nominal_speed_m_s.
-            Default True.
-        rest_window_s, rest_gyro_std_rad_s, rest_accel_std_m_s2, rest_min_s: the
-            initial-rest detector: windows of 0.5 s whose per-axis gyro and
-            accelerometer standard deviations stay below 0.01 rad/s and
-            0.2 m/s^2, for at least 1 s. The gyro's mean over that rest is the
-            bias the graph starts from (and its prior mean) unless a calibration
-            gives one. Defaults 0.5, 0.01, 0.2, 1.0.
-        init_gain, init_gate_deg: the keyframe-rate complementary filter that
-            gives the initial values: each keyframe is pulled toward the TRIAD of
-            its gravity and field averages by ``init_gain`` of the difference, a
-            tenth of that beyond ``init_gate_deg``. Defaults 0.003 and 30 (0.05 cut
-            LM iterations on 1 h from 87 to 22 but cost BROAD 0.06 deg; 0.003: 27).
-        gap_split_s: a time-stamp gap longer than this [s] splits the run into
-            parts smoothed on their own (no factor is built across missing
-            data). Default 1.
-        window_s, window_overlap_s: a part longer than ``window_s`` [s] is
-            solved in windows of that length overlapping by
-            ``window_overlap_s``, stitched at the overlaps' middles: memory stays
-            bounded and cost linear in the length. Defaults 3600 and 120.
-        rest_rate_rad_s, rest_gravity_dev_m_s2: the navigation model's per-keyframe
-            rest test also wants the bias-corrected rate below 0.05 rad/s and
-            | |f| - g | below 0.3 m/s^2 over the window. Defaults 0.05, 0.3.
-        nav_accel_noise_m_s2_rthz: accelerometer density in the navigation
-            model's ImuFactor [m/s^2/sqrt(Hz)]. Default 0.02 (BROAD: 0.01-0.05
-            alike, 0.2 let tilt absorb anything; the white noise is ~0.003).
-        nav_integration_sigma_m_s: ImuFactor integration noise [m/s]. Default 1e-4.
-        nav_gyro_bias_rw_rad_s_rts, nav_accel_bias_rw_m_s2_rts: bias random walks
-            of the navigation model. Defaults 1e-5 (BROAD heading 1.42 deg; 1.53
-            at 1e-4) and 1e-3.
-        nav_accel_bias_prior_m_s2: sigma of the accelerometer-bias prior. Default 0.1.
-        nav_zupt_sigma_m_s: velocity sigma at detected rest [m/s]. Default 0.01.
-        nav_bounded_position_m, nav_bounded_rate_hz: the bounded-motion prior:
-            position near the start within this sigma [m], applied this often
-            [Hz]. Defaults 0.5 m at 1 Hz (at every 10 Hz keyframe it, or any
-            velocity prior, over-constrained hand motion on BROAD).
-        nav_speed_sigma_m_s, nav_lateral_sigma_m_s, nav_vertical_sigma_m_s: a
-            vehicle's body-frame velocity in the navigation model (runs with a
-            forward-speed source): speed ahead from the source, zero sideways
-            and down, with these sigmas [m/s] (sideslip and heave are not zero
-            on a real vehicle). Defaults 0.05, 0.1, 0.05.
-        nav_depth_sigma_m: sigma of aiding/depth as the NED z [m]. Default 0.1.
-        nav_aiding_rate_hz: how often [Hz] the body-velocity and depth factors
-            are placed. Default 1.
-        rest_speed_m_s: with a speed source, zero-velocity updates only where the
-            speed is below this [m/s]. Default 0.05.
-        nav_weak_position_m: when the navigation model's covariance is
-            numerically indeterminate (an unaided horizontal position over a long
-            run: the position chain's condition number grows with its length
-            squared), the sigma [m] of the per-keyframe position priors the
-            fallback adds. Default 10 (900 s of simulated mission needed it; on
-            300 s, where both work, the attitude sigma moved by under 0.02 %).
-        nav_gravity_sigma_rad: sigma of the navigation model's weak gravity
-            factors [rad]. Default 0.01 (without them BROAD inclination was
-            0.559 deg, with them 0.517).
-        nav_relative_error_tol: LM stopping tolerance of the navigation solve.
-            Default 1e-5 (it converges in 3-5 iterations).
-        max_iterations: Levenberg-Marquardt iteration limit. Default 100.
-        relative_error_tol: stop when an iteration lowers the graph error by
-            less than this fraction. Default 1e-3: GTSAM's own 1e-5 took 4x the
-            iterations, and the slow tail (robust kernels re-weighting) made
-            BROAD worse (mean total 1.55 deg at 1e-3, 1.61 at 1e-4).
+    Keyframes at ``keyframe_rate_hz`` carry the rotation; the gyro bias is one
+    state per ``bias_interval_s`` with a random walk between states. Gravity
+    factors use the specific force averaged over a centred window (in the
+    gyro-propagated frame) with a Huber kernel and a sigma that grows with the
+    window's | |f| - g |, mean |omega| and spread; heading factors use the
+    horizontal field averaged the same way with a Cauchy kernel. Optional
+    refit rounds (gyro matrix, lever arm, hard iron, windows) each refit from a
+    solution and solve again. Long parts are solved in overlapping windows.
+    The ``nav_*`` fields are the navigation model's (`ahrsref.smoother.nav`).
+    Every field's unit, range and default: its declaration below (and the
+    README's table).
     """
 
-    keyframe_rate_hz: float = 10.0
-    gyro_noise_rad_s_rthz: float = 1e-3
-    gyro_scale_error: float = 0.0
-    bias_rw_rad_s_rts: float = 1e-4
-    bias_interval_s: float = 1.0
-    bias_prior_rad_s: float = 0.01
-    gravity_window_s: float = 3.0
-    gravity_sigma_rad: float = 0.005
-    gravity_sigma_per_m_s2: float = 0.002
-    gravity_sigma_per_rad_s: float = 0.001
-    gravity_sigma_per_spread: float = 0.0
-    refined_gravity_window_s: float = 8.0
-    refined_mag_window_s: float = 2.0
-    gravity_huber_k: float = 3.0
-    mag_window_s: float = 2.0
-    mag_sigma_rad: float = 0.05
-    mag_cauchy_k: float = 1.0
-    gyro_scale_rounds: int = 0
-    gyro_scale_baseline_s: float = 10.0
-    lever_arm_rounds: int = 0
-    lever_arm_prior_m: float = 0.5
-    hard_iron_rounds: int = 0
-    hard_iron_prior_ut: float = 1.0
-    mag_states: str = "auto"
-    mag_state_rate_hz: float = 1.0
-    mag_vertical_sigma_ut: float = 1.0
-    hard_iron_prior_uncalibrated_ut: float = 20.0
-    window_rounds: int = 0
-    use_speed: bool = True
-    rest_window_s: float = 0.5
-    rest_gyro_std_rad_s: float = 0.01
-    rest_accel_std_m_s2: float = 0.2
-    rest_min_s: float = 1.0
-    init_gain: float = 0.003
-    init_gate_deg: float = 30.0
-    gap_split_s: float = 1.0
-    window_s: float = 3600.0
-    window_overlap_s: float = 120.0
-    rest_rate_rad_s: float = 0.05
-    rest_gravity_dev_m_s2: float = 0.3
-    nav_accel_noise_m_s2_rthz: float = 0.02
-    nav_integration_sigma_m_s: float = 1e-4
-    nav_gyro_bias_rw_rad_s_rts: float = 1e-5
-    nav_accel_bias_rw_m_s2_rts: float = 1e-3
-    nav_accel_bias_prior_m_s2: float = 0.1
-    nav_zupt_sigma_m_s: float = 0.01
-    nav_bounded_position_m: float = 0.5
-    nav_bounded_rate_hz: float = 1.0
-    nav_speed_sigma_m_s: float = 0.05
-    nav_lateral_sigma_m_s: float = 0.1
-    nav_vertical_sigma_m_s: float = 0.05
-    nav_depth_sigma_m: float = 0.1
-    nav_aiding_rate_hz: float = 1.0
-    rest_speed_m_s: float = 0.05
-    nav_weak_position_m: float = 10.0
-    nav_gravity_sigma_rad: float = 0.01
-    nav_relative_error_tol: float = 1e-5
-    max_iterations: int = 100
-    relative_error_tol: float = 1e-3
+    KIND: ClassVar[str] = "smoother parameter"
 
+    keyframe_rate_hz: float = param(
+        10.0, unit="Hz", lo=1.0, hi=1000.0,
+        doc="rotation keyframes per second (the GTSAM notes measured no gain from 100 Hz at 10x the cost); "
+            "above the sample rate every sample is a keyframe")
+    gyro_noise_rad_s_rthz: float = param(
+        1e-3, unit="rad/s/sqrt(Hz)", lo=1e-7, hi=1.0,
+        doc="gyro noise density N of the AHRSFactor's preintegration covariance (N^2): a floor that also "
+            "carries the gyro's unmodelled errors; the white noise measured over a starting rest replaces it "
+            "when larger (BROAD: 6x its white noise did best)")
+    gyro_scale_error: float = param(
+        0.0, unit="-", lo=0.0, hi=0.5,
+        doc="gyro scale-factor and misalignment error as a fraction of the rate (1-sigma), modelled as extra "
+            "white noise of density k |omega| sqrt(dt) over each keyframe interval dt; 0: none")
+    bias_rw_rad_s_rts: float = param(
+        1e-4, unit="rad/s/sqrt(s)", lo=1e-10, hi=0.1,
+        doc="gyro-bias random walk K: between bias states dt apart the bias may move sigma = K sqrt(dt)")
+    bias_interval_s: float = param(
+        1.0, unit="s", lo=0.01, hi=3600.0,
+        doc="time between gyro-bias states; keyframes in between share one (the bias of this sensor class "
+            "moves far slower)")
+    bias_prior_rad_s: float = param(
+        0.01, unit=_RATE_RAD_S, lo=1e-7, hi=10.0,
+        doc="sigma of the prior on the first bias (0.01: 2000 deg/h, weak)")
+    gravity_window_s: float = param(
+        3.0, unit="s", lo=_WINDOW[0], hi=_WINDOW[1],
+        doc="length of the centred window over which the specific force is averaged in the "
+            "(gyro-propagated) nav frame")
+    gravity_sigma_rad: float = param(
+        0.005, unit="rad", lo=1e-5, hi=1.0,
+        doc="sigma of the averaged gravity direction at rest")
+    gravity_sigma_per_m_s2: float = param(
+        0.002, unit="rad/(m/s^2)", lo=0.0, hi=10.0,
+        doc="sigma added per m/s^2 of | |f_avg| - g |")
+    gravity_sigma_per_rad_s: float = param(
+        0.001, unit="rad/(rad/s)", lo=0.0, hi=10.0,
+        doc="sigma added per rad/s of mean |omega| in the window (the offline G-slave)")
+    gravity_sigma_per_spread: float = param(
+        0.0, unit="rad/(m/s^2)", lo=0.0, hi=10.0,
+        doc="sigma added per m/s^2 of RMS spread of the nav-frame specific force inside the window: a window "
+            "of hand or vehicle accelerations averages worse")
+    refined_gravity_window_s: float = param(
+        8.0, unit="s", lo=_WINDOW[0], hi=_WINDOW[1],
+        doc="the gravity window once a solution exists (`window_rounds`), averaged in its attitude instead "
+            "of the raw gyro's")
+    refined_mag_window_s: float = param(
+        2.0, unit="s", lo=_WINDOW[0], hi=_WINDOW[1],
+        doc="the magnetometer window once a solution exists (`window_rounds`)")
+    gravity_huber_k: float = param(
+        3.0, unit="sigma", lo=0.1, hi=100.0,
+        doc="Huber threshold of the gravity factors")
+    mag_window_s: float = param(
+        2.0, unit="s", lo=_WINDOW[0], hi=_WINDOW[1],
+        doc="window of the magnetometer average")
+    mag_sigma_rad: float = param(
+        0.05, unit="rad", lo=1e-4, hi=10.0,
+        doc="sigma of the horizontal field direction")
+    mag_cauchy_k: float = param(
+        1.0, unit="sigma", lo=0.1, hi=100.0,
+        doc="Cauchy threshold of the magnetometer factors")
+    gyro_scale_rounds: int = param(
+        0, unit="rounds", lo=_ROUNDS[0], hi=_ROUNDS[1],
+        doc="how many times the gyro scale/misalignment matrix is re-fitted from a solution and the graph "
+            "solved again (0: never; on BROAD the errors it fits are below 1 %, 2.4 % at most on trial 21, "
+            "and refitting did not lower the error)")
+    gyro_scale_baseline_s: float = param(
+        10.0, unit="s", lo=1.0, hi=3600.0,
+        doc="the span over which the solution's rotation is compared with the gyro's to fit that matrix")
+    lever_arm_rounds: int = param(
+        0, unit="rounds", lo=_ROUNDS[0], hi=_ROUNDS[1],
+        doc="how many times a lever arm r (the accelerometer's offset from the centre the body rotates "
+            "about) is fitted to the solved attitude and its acceleration omega x (omega x r) + alpha x r "
+            "removed from the specific force before solving again")
+    lever_arm_prior_m: float = param(
+        0.5, unit="m", lo=1e-4, hi=100.0,
+        doc="sigma of the zero-mean prior on the lever arm r")
+    hard_iron_rounds: int = param(
+        0, unit="rounds", lo=_ROUNDS[0], hi=_ROUNDS[1],
+        doc="how many times a residual hard iron (and the field in the nav frame) is fitted to the solved "
+            "attitudes and removed from the magnetometer before solving again")
+    hard_iron_prior_ut: float = param(
+        1.0, unit="uT", lo=1e-3, hi=1000.0,
+        doc="sigma of the zero-mean prior on the residual hard iron of a calibrated magnetometer (a loose "
+            "one lets a run with little rotation push it astray)")
+    mag_states: Literal["auto", "on", "off"] = param(
+        "auto", unit="-",
+        doc="on: the hard iron (body, uT) and the field (horizontal and down components, so the dip) are "
+            "graph variables, with ahrsref's own factors (smoother/factors.py); off: the field is taken as "
+            "calibrated and only its horizontal direction is used; auto: on unless the magnetometer is "
+            "calibrated (a calibration with mag.hard_iron_uT whose coverage is not poor, or meta.json "
+            "magnetometer_calibrated: true). Measured: on uncalibrated simulated runs (hard iron [12, -7, 4] "
+            "uT) on takes the heading RMS from 13-27 deg to 0.04-0.22 deg; on BROAD, whose field is "
+            "calibrated, a free residual hard iron made the mean total worse (1.53 -> 2.03 deg at a 1 uT "
+            "prior, 5.09 at 20 uT): where the motion cannot separate it from heading, it trades against "
+            "the heading")
+    mag_state_rate_hz: float = param(
+        1.0, unit="Hz", lo=0.01, hi=1000.0,
+        doc="how often those (Python) magnetometer factors are placed; their sigma is scaled by "
+            "sqrt(keyframe rate / this) so they carry the information of one factor a keyframe")
+    mag_vertical_sigma_ut: float = param(
+        1.0, unit="uT", lo=1e-3, hi=1000.0,
+        doc="sigma of the field's down component against the accelerometer's down (Huber)")
+    hard_iron_prior_uncalibrated_ut: float = param(
+        20.0, unit="uT", lo=1e-3, hi=1000.0,
+        doc="sigma of the zero-mean hard-iron prior of an uncalibrated magnetometer; with a calibration, "
+            "`hard_iron_prior_ut` holds the residual")
+    window_rounds: int = param(
+        0, unit="rounds", lo=_ROUNDS[0], hi=_ROUNDS[1],
+        doc="how many times the gravity and field windows are re-averaged in the solved attitude (instead "
+            "of the raw gyro's dead reckoning) and the graph solved again")
+    use_speed: bool = param(
+        True, unit="-",
+        doc="remove the centripetal term omega x v_b from the specific force when the run has aiding/speed "
+            "or meta.nominal_speed_m_s")
+    rest_window_s: float = param(
+        0.5, unit="s", lo=0.05, hi=60.0,
+        doc="initial-rest detector: the windows whose per-axis gyro and accelerometer standard deviations "
+            "are tested (the gyro's mean over that rest is the bias the graph starts from, and its prior "
+            "mean, unless a calibration gives one)")
+    rest_gyro_std_rad_s: float = param(
+        0.01, unit=_RATE_RAD_S, lo=1e-6, hi=1.0,
+        doc="initial-rest detector: per-axis gyro standard deviation below this in every window")
+    rest_accel_std_m_s2: float = param(
+        0.2, unit="m/s^2", lo=1e-5, hi=10.0,
+        doc="initial-rest detector: per-axis accelerometer standard deviation below this in every window")
+    rest_min_s: float = param(
+        1.0, unit="s", lo=0.1, hi=600.0,
+        doc="initial-rest detector: the shortest rest")
+    init_gain: float = param(
+        0.003, unit="-", lo=0.0, hi=1.0,
+        doc="the keyframe-rate complementary filter that gives the initial values pulls each keyframe "
+            "toward the TRIAD of its gravity and field averages by this fraction of the difference (0.05 cut "
+            "LM iterations on 1 h from 87 to 22 but cost BROAD 0.06 deg; 0.003: 27)")
+    init_gate_deg: float = param(
+        30.0, unit="deg", lo=0.0, hi=180.0,
+        doc="beyond this difference that filter pulls by a tenth of `init_gain`")
+    gap_split_s: float = param(
+        1.0, unit="s", lo=0.01, hi=3600.0,
+        doc="a time-stamp gap longer than this splits the run into parts smoothed on their own (no factor "
+            "is built across missing data)")
+    window_s: float = param(
+        3600.0, unit="s", lo=10.0, hi=86400.0,
+        doc="a part longer than this is solved in windows of this length overlapping by "
+            "`window_overlap_s`, stitched at the overlaps' middles: memory stays bounded and cost linear in "
+            "the length (at least 10 s: a window must hold many keyframes)")
+    window_overlap_s: float = param(
+        120.0, unit="s", lo=0.0, hi=3600.0,
+        doc="overlap of those windows (used up to a quarter of the window)")
+    rest_rate_rad_s: float = param(
+        0.05, unit=_RATE_RAD_S, lo=1e-4, hi=10.0,
+        doc="the navigation model's per-keyframe rest test also wants the bias-corrected rate below this "
+            "over the window")
+    rest_gravity_dev_m_s2: float = param(
+        0.3, unit="m/s^2", lo=1e-3, hi=10.0,
+        doc="the navigation model's per-keyframe rest test also wants | |f| - g | below this over the window")
+    nav_accel_noise_m_s2_rthz: float = param(
+        0.02, unit="m/s^2/sqrt(Hz)", lo=1e-6, hi=10.0,
+        doc="accelerometer density in the navigation model's ImuFactor (BROAD: 0.01-0.05 alike, 0.2 let "
+            "tilt absorb anything; the white noise is ~0.003)")
+    nav_integration_sigma_m_s: float = param(
+        1e-4, unit="m/s", lo=1e-9, hi=10.0,
+        doc="ImuFactor integration noise")
+    nav_gyro_bias_rw_rad_s_rts: float = param(
+        1e-5, unit="rad/s/sqrt(s)", lo=1e-10, hi=0.1,
+        doc="gyro-bias random walk of the navigation model (BROAD heading 1.42 deg; 1.53 at 1e-4)")
+    nav_accel_bias_rw_m_s2_rts: float = param(
+        1e-3, unit="m/s^2/sqrt(s)", lo=1e-9, hi=1.0,
+        doc="accelerometer-bias random walk of the navigation model")
+    nav_accel_bias_prior_m_s2: float = param(
+        0.1, unit="m/s^2", lo=1e-6, hi=10.0,
+        doc="sigma of the accelerometer-bias prior")
+    nav_zupt_sigma_m_s: float = param(
+        0.01, unit="m/s", lo=1e-5, hi=10.0,
+        doc="velocity sigma at detected rest")
+    nav_bounded_position_m: float = param(
+        0.5, unit="m", lo=1e-3, hi=1e4,
+        doc="the bounded-motion prior: position near the start within this sigma (at every 10 Hz keyframe "
+            "it, or any velocity prior, over-constrained hand motion on BROAD)")
+    nav_bounded_rate_hz: float = param(
+        1.0, unit="Hz", lo=0.01, hi=1000.0,
+        doc="how often the bounded-motion prior is applied")
+    nav_speed_sigma_m_s: float = param(
+        0.05, unit="m/s", lo=1e-4, hi=100.0,
+        doc="a vehicle's body-frame velocity in the navigation model (runs with a forward-speed source): "
+            "sigma of the speed ahead from the source")
+    nav_lateral_sigma_m_s: float = param(
+        0.1, unit="m/s", lo=1e-4, hi=100.0,
+        doc="sigma of the zero sideways velocity (sideslip is not zero on a real vehicle)")
+    nav_vertical_sigma_m_s: float = param(
+        0.05, unit="m/s", lo=1e-4, hi=100.0,
+        doc="sigma of the zero down velocity (heave is not zero on a real vehicle)")
+    nav_depth_sigma_m: float = param(
+        0.1, unit="m", lo=1e-4, hi=1000.0,
+        doc="sigma of aiding/depth as the NED z")
+    nav_aiding_rate_hz: float = param(
+        1.0, unit="Hz", lo=0.01, hi=1000.0,
+        doc="how often the body-velocity and depth factors are placed")
+    rest_speed_m_s: float = param(
+        0.05, unit="m/s", lo=0.0, hi=10.0,
+        doc="with a speed source, zero-velocity updates only where the speed is below this")
+    nav_weak_position_m: float = param(
+        10.0, unit="m", lo=1e-3, hi=1e6,
+        doc="when the navigation model's covariance is numerically indeterminate (an unaided horizontal "
+            "position over a long run: the position chain's condition number grows with its length "
+            "squared), the sigma of the per-keyframe position priors the fallback adds (900 s of simulated "
+            "mission needed it; on 300 s, where both work, the attitude sigma moved by under 0.02 %)")
+    nav_gravity_sigma_rad: float = param(
+        0.01, unit="rad", lo=1e-5, hi=10.0,
+        doc="sigma of the navigation model's weak gravity factors (without them BROAD inclination was "
+            "0.559 deg, with them 0.517)")
+    nav_relative_error_tol: float = param(
+        1e-5, unit="-", lo=1e-12, hi=1.0,
+        doc="LM stopping tolerance of the navigation solve (it converges in 3-5 iterations)")
+    max_iterations: int = param(
+        100, unit="iterations", lo=1, hi=10000,
+        doc="Levenberg-Marquardt iteration limit")
+    relative_error_tol: float = param(
+        1e-3, unit="-", lo=1e-12, hi=1.0,
+        doc="stop when an iteration lowers the graph error by less than this fraction (GTSAM's own 1e-5 "
+            "took 4x the iterations, and the slow tail, robust kernels re-weighting, made BROAD worse: mean "
+            "total 1.55 deg at 1e-3, 1.61 at 1e-4)")
 
-#: Fields that take one of a few words.
-CHOICES = {"mag_states": ("auto", "on", "off")}
-
-#: Fields for which 0 is meaningful (a count of rounds, a gain or term switched off).
-ZERO_ALLOWED = frozenset({
-    "gyro_scale_error", "gravity_sigma_per_m_s2", "gravity_sigma_per_rad_s", "gravity_sigma_per_spread",
-    "gyro_scale_rounds", "lever_arm_rounds", "hard_iron_rounds", "window_rounds", "init_gain",
-})
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 def load_params(path: str | os.PathLike[str] | None) -> SmootherParams:
     """Defaults, with the fields a TOML file gives replaced (checked)."""
     if path is None:
         return SmootherParams()
-    src = Path(path)
-    spec = read_toml(src, "params")
-    known = {f.name for f in dataclasses.fields(SmootherParams)}
-    values: dict[str, float | int | bool | str] = {}
-    for key, val in spec.items():
-        if key not in known:
-            raise InputError(f"{src}: unknown smoother parameter {key!r} (known: {', '.join(sorted(known))})")
-        default = getattr(SmootherParams(), key)
-        if key in CHOICES:
-            if val not in CHOICES[key]:
-                raise InputError(f"{src}: {key} = {val!r}, expected one of {', '.join(CHOICES[key])}")
-        elif isinstance(default, bool):
-            if not isinstance(val, bool):
-                raise InputError(f"{src}: {key} = {val!r}, expected true or false")
-        elif isinstance(val, bool) or not isinstance(val, int | float) or not math.isfinite(val):
-            raise InputError(f"{src}: {key} = {val!r}, expected a number")
-        elif val < 0 or (val == 0 and key not in ZERO_ALLOWED):
-            raise InputError(f"{src}: {key} = {val!r}, expected a "
-                             f"{'number >= 0' if key in ZERO_ALLOWED else 'positive number'}")
-        values[key] = int(val) if isinstance(default, int) and not isinstance(default, bool) else val
-    return dataclasses.replace(SmootherParams(), **values)  # type: ignore[arg-type]
+    return load_toml_dataclass(SmootherParams, path, "params")

@@ -47,3 +47,14 @@ def test_readme_csv_example_imports(tmp_path: Path):
 
     nose = quat_rotate(q, [1.0, 0.0, 0.0])
     assert nose[0] > 0.99
+
+
+def test_readme_parameter_tables_are_the_declarations():
+    """Each README parameter table is `param_table` of its dataclass (rewrite: python tests/readme_params.py)."""
+    import runpy
+
+    script = runpy.run_path(str(Path(__file__).with_name("readme_params.py")))
+    text = README.read_text()
+    assert script["render"](text) == text, "README parameter tables are stale: run python tests/readme_params.py"
+    for name in script["BLOCKS"]:
+        assert f"<!-- params:{name} -->" in text
