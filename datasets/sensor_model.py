@@ -34,8 +34,8 @@ def _symmetric_positive_definite(a: np.ndarray) -> str | None:
 class SensorModel:
     """MEMS AHRS error model; every field is in the unit its name says.
 
-    Gyro: ``(I + E) omega_b + b_g + noise`` with a turn-on bias b_g that then
-    random-walks. Accelerometer: ``(1 + s) f_b + b_a + noise`` per axis.
+    Gyro: ``(I + E) (omega_b + omega_ie_b) + b_g + noise`` (omega_ie: the Earth
+    rate) with a turn-on bias b_g that then random-walks. Accelerometer: ``(1 + s) f_b + b_a + noise`` per axis.
     Magnetometer: ``A (R_nb^T m_n) + h + noise``, m_n from field strength, dip
     and declination. White-noise densities N give per-sample sigmas
     ``N sqrt(fs)``. Units, ranges and defaults: the declarations below.
