@@ -30,7 +30,8 @@ runs the gravity update (gain `_gravity_gain`, with the G-slave rule
 update (`_heading_gain`, with the gate and the re-acquisition; `_correct`) and
 the propagation over [t_k, t_k+1] (`_propagate`, with the omega from before the
 gravity update, or from after a taken heading update). Its constants are one
-`_Constants` tuple built from `EkfParams`; a replay runs at well over 200k samples/s on one core (benchmarks/ekf.py).
+`_Constants` tuple built from `EkfParams`. A replay runs at well over 200k
+samples/s on one core (benchmarks/ekf.py).
 """
 
 from __future__ import annotations
