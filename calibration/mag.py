@@ -355,15 +355,8 @@ def fit_plane_ellipse(m: np.ndarray, axis: np.ndarray, prior_ut: float = 0.0,
                           hard_iron_sigma_ut=np.sqrt(np.diag(cov_h)), unobserved_axis=axis, samples=m.shape[0])
 
 
-def calibrate_mag(raw: np.ndarray, fit: str = "auto", source: str = "mag") -> MagCalibration:
-    """Calibrate raw field samples (N, 3) [uT]; ``fit`` = auto | sphere | diag | full.
-
-    Poor coverage always falls back to the ``plane`` fit (a note says so,
-    including when another fit was asked for). Raises `InputError` for too
-    few samples, non-finite samples or samples that barely turn.
-    """
-    if fit not in ("auto", *FITS):
-        raise InputError(f"--fit {fit!r}: expected auto, sphere, diag or full")
+def _checked_samples(raw: np.ndarray, source: str) -> tuple[np.ndarray, list[str]]:
+    """(N, 3) finite field samples with norm spikes dropped (a warning and a note say how many)."""
     m = np.asarray(raw, dtype=np.float64)
     if m.ndim != 2 or m.shape[1] != 3:
         raise InputError(f"{source}: expected (N, 3) field samples")
@@ -375,18 +368,73 @@ def calibrate_mag(raw: np.ndarray, fit: str = "auto", source: str = "mag") -> Ma
     norms = np.linalg.norm(m, axis=1)
     med = float(np.median(norms))
     spikes = np.abs(norms - med) > 0.5 * med
-    pre_notes: list[str] = []
+    notes: list[str] = []
     if spikes.any():
         if spikes.mean() > 0.05:
             raise InputError(f"{source}: {int(spikes.sum())} of {m.shape[0]} samples have a norm more than half "
                              f"the median ({med:.1f} uT) away from it (expected a field of steady strength, in uT)")
         worst = int(np.argmax(np.abs(norms - med)))
-        pre_notes.append(f"{int(spikes.sum())} spike samples dropped (norm more than half the median {med:.1f} uT "
-                         f"away from it; the worst, sample {worst}, has {norms[worst]:.1f} uT)")
-        warnings.warn(f"{source}: {pre_notes[-1]}", AhrsrefWarning, stacklevel=2)
+        notes.append(f"{int(spikes.sum())} spike samples dropped (norm more than half the median {med:.1f} uT "
+                     f"away from it; the worst, sample {worst}, has {norms[worst]:.1f} uT)")
+        warnings.warn(f"{source}: {notes[-1]}", AhrsrefWarning, stacklevel=3)
         m = m[~spikes]
         if m.shape[0] < MIN_SAMPLES:
             raise InputError(f"{source}: {m.shape[0]} samples left, a calibration needs at least {MIN_SAMPLES}")
+    return m, notes
+
+
+def _poor_coverage_fit(m: np.ndarray, centred: np.ndarray, scale: float, thin: np.ndarray, spread: float,
+                       cells: float, fit: str, source: str) -> tuple[MagCalibration, list[str]]:
+    """The plane fallback (with its 2 x 2 soft iron after a full turn in the plane) and its notes."""
+    in_plane = float(3.0 * np.linalg.eigvalsh(centred.T @ centred / m.shape[0])[1] / scale)
+    what = "hard iron"
+    with np.errstate(all="ignore"):
+        if in_plane >= GOOD_SPREAD:  # a full turn in the plane: its 2 x 2 soft iron too
+            cal = fit_plane_ellipse(m, thin)
+            what = "hard and soft iron" if cal.soft_iron is not None and not np.allclose(
+                cal.soft_iron, np.eye(3)) else "hard iron"
+        else:
+            cal = fit_plane(m, thin)
+    if not np.isfinite(cal.hard_iron_ut).all():
+        raise InputError(f"{source}: the field samples do not turn enough for any fit")
+    why = f"spread {spread:.3f} < {GOOD_SPREAD}" if spread < GOOD_SPREAD else \
+        f"{cells:.0f} of 100 direction cells < {GOOD_CELLS}"
+    notes = [f"coverage poor ({why}): {what} fitted across the data's "
+             f"plane only, hard iron fixed at 0 along {np.round(thin, 3).tolist()} "
+             f"(sigma {UNOBSERVED_SIGMA_UT:g} uT there); the in-plane hard iron is an effective one that "
+             "absorbs the soft iron's coupling of the field along that direction: right for heading near "
+             "the attitudes of these data, not a physical hard iron"]
+    if fit != "auto":
+        notes.append(f"the {fit} fit asked for was not used: the data cannot support it")
+    return cal, notes
+
+
+def _auto_fit(m: np.ndarray, source: str) -> tuple[MagCalibration, list[str]]:
+    """sphere, stepping up to diag and full only where each lowers the residual below `AUTO_GAIN` x."""
+    notes: list[str] = []
+    cal = fit_ellipsoid(m, "sphere", source)
+    for kind in ("diag", "full"):
+        try:
+            cand = fit_ellipsoid(m, kind, source)
+        except InputError:
+            notes.append(f"the {kind} fit did not converge to a physical calibration: not used")
+            continue
+        if cand.residual_pct < AUTO_GAIN * cal.residual_pct:
+            cal = cand
+    notes.append(f"auto chose {cal.fit} (each step up must lower the residual below {AUTO_GAIN:g} x)")
+    return cal, notes
+
+
+def calibrate_mag(raw: np.ndarray, fit: str = "auto", source: str = "mag") -> MagCalibration:
+    """Calibrate raw field samples (N, 3) [uT]; ``fit`` = auto | sphere | diag | full.
+
+    Poor coverage always falls back to the ``plane`` fit (a note says so,
+    including when another fit was asked for). Raises `InputError` for too
+    few samples, non-finite samples or samples that barely turn.
+    """
+    if fit not in ("auto", *FITS):
+        raise InputError(f"--fit {fit!r}: expected auto, sphere, diag or full")
+    m, notes = _checked_samples(raw, source)
     with np.errstate(all="ignore"):
         spread, cells, thin = coverage(m)
     centred = m - m.mean(axis=0)
@@ -395,44 +443,14 @@ def calibrate_mag(raw: np.ndarray, fit: str = "auto", source: str = "mag") -> Ma
     if scale <= 0 or widest < (0.05 * np.linalg.norm(m.mean(axis=0))) ** 2:
         raise InputError(f"{source}: the field points the same way in every sample (spread "
                          f"{math.sqrt(max(widest, 0.0)):.2f} uT); rotate the sensor to calibrate")
-    notes: list[str] = list(pre_notes)
     good = spread >= GOOD_SPREAD and cells >= GOOD_CELLS
     if not good:
-        in_plane = float(3.0 * np.linalg.eigvalsh(centred.T @ centred / m.shape[0])[1] / scale)
-        what = "hard iron"
-        with np.errstate(all="ignore"):
-            if in_plane >= GOOD_SPREAD:  # a full turn in the plane: its 2 x 2 soft iron too
-                cal = fit_plane_ellipse(m, thin)
-                what = "hard and soft iron" if cal.soft_iron is not None and not np.allclose(
-                    cal.soft_iron, np.eye(3)) else "hard iron"
-            else:
-                cal = fit_plane(m, thin)
-        if not np.isfinite(cal.hard_iron_ut).all():
-            raise InputError(f"{source}: the field samples do not turn enough for any fit")
-        why = f"spread {spread:.3f} < {GOOD_SPREAD}" if spread < GOOD_SPREAD else \
-            f"{cells:.0f} of 100 direction cells < {GOOD_CELLS}"
-        notes.append(f"coverage poor ({why}): {what} fitted across the data's "
-                     f"plane only, hard iron fixed at 0 along {np.round(thin, 3).tolist()} "
-                     f"(sigma {UNOBSERVED_SIGMA_UT:g} uT there); the in-plane hard iron is an effective one that "
-                     "absorbs the soft iron's coupling of the field along that direction: right for heading near "
-                     "the attitudes of these data, not a physical hard iron")
-        if fit != "auto":
-            notes.append(f"the {fit} fit asked for was not used: the data cannot support it")
+        cal, more = _poor_coverage_fit(m, centred, scale, thin, spread, cells, fit, source)
     elif fit != "auto":
-        cal = fit_ellipsoid(m, fit, source)
-        notes.append(f"{fit} fit as asked")
+        cal, more = fit_ellipsoid(m, fit, source), [f"{fit} fit as asked"]
     else:
-        cal = fit_ellipsoid(m, "sphere", source)
-        for kind in ("diag", "full"):
-            try:
-                cand = fit_ellipsoid(m, kind, source)
-            except InputError:
-                notes.append(f"the {kind} fit did not converge to a physical calibration: not used")
-                continue
-            if cand.residual_pct < AUTO_GAIN * cal.residual_pct:
-                cal = cand
-        notes.append(f"auto chose {cal.fit} (each step up must lower the residual below {AUTO_GAIN:g} x)")
-    cal.spread, cal.cells_pct, cal.notes = spread, cells, notes
+        cal, more = _auto_fit(m, source)
+    cal.spread, cal.cells_pct, cal.notes = spread, cells, notes + more
     cal.raw_residual_pct = _norm_residual_pct(m)
     cal.coverage = "good" if good else "poor"
     return cal

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import os
 import tomllib
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -124,13 +125,18 @@ def _numeric(df: pd.DataFrame, cols: list[str], source: str) -> np.ndarray:
     return out
 
 
-def table_to_run(df: pd.DataFrame, spec: dict[str, Any], source: str, map_name: str) -> Run:
-    """Convert a loaded table with its map into a validated `Run`."""
-    m = _Map(spec, map_name, [str(c) for c in df.columns], source)
-    tsec = m.section("time")
-    tcol = m.column(tsec.get("column"), "[time] column")
-    t = _numeric(df, [tcol], source)[:, 0] * m.unit(tsec, "unit", "time", TIME_UNITS, "s")
+@dataclass(frozen=True)
+class _Frames:
+    """The map's [frames]: the nav frame (NED or ENU) and the body frame (FRD, FLU or sensor)."""
 
+    nav: str
+    body: str
+
+    def body_vectors(self, v: np.ndarray) -> np.ndarray:
+        return flu_to_frd(v) if self.body == "FLU" else v
+
+
+def _frames(m: _Map, map_name: str) -> _Frames:
     frames = m.section("frames", required=False)
     nav = frames.get("nav", "NED")
     body = frames.get("body", "sensor")
@@ -138,64 +144,78 @@ def table_to_run(df: pd.DataFrame, spec: dict[str, Any], source: str, map_name: 
         raise InputError(f"{map_name}: [frames] nav = {nav!r}, expected NED or ENU")
     if body not in ("FRD", "FLU", "sensor"):
         raise InputError(f"{map_name}: [frames] body = {body!r}, expected FRD, FLU or sensor")
+    return _Frames(nav, body)
 
-    def body_vectors(v: np.ndarray) -> np.ndarray:
-        return flu_to_frd(v) if body == "FLU" else v
 
+def _imu_table(df: pd.DataFrame, m: _Map, t: np.ndarray, fr: _Frames, source: str) -> pd.DataFrame:
     isec = m.section("imu")
     gyro = _numeric(df, m.cols(isec, "gyro", "imu", 3), source)
     gyro *= m.unit(isec, "gyro_unit", "imu", GYRO_UNITS, "rad/s")
     acc = _numeric(df, m.cols(isec, "accel", "imu", 3), source)
     acc *= m.unit(isec, "accel_unit", "imu", ACCEL_UNITS, "m/s^2")
-    gyro, acc = body_vectors(gyro), body_vectors(acc)
+    gyro, acc = fr.body_vectors(gyro), fr.body_vectors(acc)
     sampled = ~(np.isnan(gyro).all(axis=1) & np.isnan(acc).all(axis=1))
-    imu = pd.DataFrame({"t": t, "gx": gyro[:, 0], "gy": gyro[:, 1], "gz": gyro[:, 2],
-                        "ax": acc[:, 0], "ay": acc[:, 1], "az": acc[:, 2]})[sampled]
+    return pd.DataFrame({"t": t, "gx": gyro[:, 0], "gy": gyro[:, 1], "gz": gyro[:, 2],
+                         "ax": acc[:, 0], "ay": acc[:, 1], "az": acc[:, 2]})[sampled]
 
-    mag_df = None
+
+def _mag_table(df: pd.DataFrame, m: _Map, t: np.ndarray, fr: _Frames, source: str) -> pd.DataFrame | None:
     msec = m.section("mag", required=False)
-    if msec:
-        mag = _numeric(df, m.cols(msec, "columns", "mag", 3), source)
-        mag = body_vectors(mag * m.unit(msec, "unit", "mag", MAG_UNITS, "uT"))
-        keep = ~np.isnan(mag).all(axis=1)
-        mag_df = pd.DataFrame({"t": t, "mx": mag[:, 0], "my": mag[:, 1], "mz": mag[:, 2]})[keep]
+    if not msec:
+        return None
+    mag = _numeric(df, m.cols(msec, "columns", "mag", 3), source)
+    mag = fr.body_vectors(mag * m.unit(msec, "unit", "mag", MAG_UNITS, "uT"))
+    keep = ~np.isnan(mag).all(axis=1)
+    return pd.DataFrame({"t": t, "mx": mag[:, 0], "my": mag[:, 1], "mz": mag[:, 2]})[keep]
 
+
+def _quaternions(df: pd.DataFrame, m: _Map, asec: dict[str, Any], where: str, fr: _Frames,
+                 source: str, map_name: str) -> np.ndarray:
+    """(N, 4) body -> NED, unit, scalar first and positive, from a quaternion or ZYX Euler map."""
+    if "quaternion" in asec:
+        q = _numeric(df, m.cols(asec, "quaternion", where, 4), source)
+        order = asec.get("order", "wxyz")
+        if order == "xyzw":
+            q = q[:, [3, 0, 1, 2]]
+        elif order != "wxyz":
+            raise InputError(f"{map_name}: [{where}] order = {order!r}, expected wxyz or xyzw")
+    elif "euler" in asec:
+        e = _numeric(df, m.cols(asec, "euler", where, 3), source)
+        e *= m.unit(asec, "euler_unit", where, ANGLE_UNITS, "deg")
+        q = quat_from_euler_zyx(e[:, 0], e[:, 1], e[:, 2])
+    else:
+        raise InputError(f"{map_name}: [{where}] needs quaternion = [...] or euler = [...]")
+    if fr.nav == "ENU":
+        q = quat_multiply(Q_NED_ENU_WXYZ, q)
+    if fr.body == "FLU":
+        q = quat_multiply(q, Q_FRD_FLU_WXYZ)
+    norm = np.linalg.norm(q, axis=1)
+    off = np.abs(norm - 1.0) > IMPORT_QUAT_NORM_TOLERANCE  # NaN rows compare False
+    if off.any():
+        row = int(np.argmax(off))
+        raise InputError(
+            f"{source}: [{where}] quaternion at row {row} has norm {norm[row]:.6g}, expected unit "
+            f"quaternions in the order {asec.get('order', 'wxyz')} (check the columns and order)"
+        )
+    q = q / norm[:, None]
+    out: np.ndarray = np.where(q[:, :1] < 0, -q, q)
+    return out
+
+
+def _attitude_tables(df: pd.DataFrame, m: _Map, t: np.ndarray, fr: _Frames, source: str,
+                     map_name: str) -> dict[str, pd.DataFrame]:
     attitude: dict[str, pd.DataFrame] = {}
     for name, asec in m.section("attitude", required=False).items():
         where = f"attitude.{name}"
         check_name(name, "attitude")
         if not isinstance(asec, dict):
             raise InputError(f"{map_name}: [{where}] must be a table")
-        if "quaternion" in asec:
-            q = _numeric(df, m.cols(asec, "quaternion", where, 4), source)
-            order = asec.get("order", "wxyz")
-            if order == "xyzw":
-                q = q[:, [3, 0, 1, 2]]
-            elif order != "wxyz":
-                raise InputError(f"{map_name}: [{where}] order = {order!r}, expected wxyz or xyzw")
-        elif "euler" in asec:
-            e = _numeric(df, m.cols(asec, "euler", where, 3), source)
-            e *= m.unit(asec, "euler_unit", where, ANGLE_UNITS, "deg")
-            q = quat_from_euler_zyx(e[:, 0], e[:, 1], e[:, 2])
-        else:
-            raise InputError(f"{map_name}: [{where}] needs quaternion = [...] or euler = [...]")
-        if nav == "ENU":
-            q = quat_multiply(Q_NED_ENU_WXYZ, q)
-        if body == "FLU":
-            q = quat_multiply(q, Q_FRD_FLU_WXYZ)
-        norm = np.linalg.norm(q, axis=1)
-        off = np.abs(norm - 1.0) > IMPORT_QUAT_NORM_TOLERANCE  # NaN rows compare False
-        if off.any():
-            row = int(np.argmax(off))
-            raise InputError(
-                f"{source}: [{where}] quaternion at row {row} has norm {norm[row]:.6g}, expected unit "
-                f"quaternions in the order {asec.get('order', 'wxyz')} (check the columns and order)"
-            )
-        q = q / norm[:, None]
-        q = np.where(q[:, :1] < 0, -q, q)
-        attitude[name] = pd.DataFrame({"t": t, "qw": q[:, 0], "qx": q[:, 1], "qy": q[:, 2],
-                                       "qz": q[:, 3]})
+        q = _quaternions(df, m, asec, where, fr, source, map_name)
+        attitude[name] = pd.DataFrame({"t": t, "qw": q[:, 0], "qx": q[:, 1], "qy": q[:, 2], "qz": q[:, 3]})
+    return attitude
 
+
+def _aiding_tables(df: pd.DataFrame, m: _Map, t: np.ndarray, source: str, map_name: str) -> dict[str, pd.DataFrame]:
     aiding: dict[str, pd.DataFrame] = {}
     for name, asec in m.section("aiding", required=False).items():
         check_name(name, "aiding")
@@ -206,20 +226,36 @@ def table_to_run(df: pd.DataFrame, spec: dict[str, Any], source: str, map_name: 
         out_col = AIDING_COLUMNS.get(name, ("value",))[0]
         keep = np.isfinite(val)
         aiding[name] = pd.DataFrame({"t": t[keep], out_col: val[keep]})
+    return aiding
 
-    scored = None
+
+def _scored_table(df: pd.DataFrame, m: _Map, t: np.ndarray, source: str) -> pd.DataFrame | None:
     ssec = m.section("scored", required=False)
-    if ssec:
-        col = m.column(ssec.get("column"), "[scored] column")
-        s = _numeric(df, [col], source)[:, 0]
-        scored = pd.DataFrame({"t": t, "scored": s != 0})
+    if not ssec:
+        return None
+    col = m.column(ssec.get("column"), "[scored] column")
+    s = _numeric(df, [col], source)[:, 0]
+    return pd.DataFrame({"t": t, "scored": s != 0})
 
+
+def table_to_run(df: pd.DataFrame, spec: dict[str, Any], source: str, map_name: str) -> Run:
+    """Convert a loaded table with its map into a validated `Run`."""
+    m = _Map(spec, map_name, [str(c) for c in df.columns], source)
+    tsec = m.section("time")
+    tcol = m.column(tsec.get("column"), "[time] column")
+    t = _numeric(df, [tcol], source)[:, 0] * m.unit(tsec, "unit", "time", TIME_UNITS, "s")
+    fr = _frames(m, map_name)
+    imu = _imu_table(df, m, t, fr, source)
+    mag_df = _mag_table(df, m, t, fr, source)
+    attitude = _attitude_tables(df, m, t, fr, source, map_name)
+    aiding = _aiding_tables(df, m, t, source, map_name)
+    scored = _scored_table(df, m, t, source)
     meta: dict[str, Any] = {"schema": 1, "name": Path(source).stem, "nav_frame": "NED",
-                            "body_frame": "FRD" if body in ("FRD", "FLU") else "sensor"}
+                            "body_frame": "FRD" if fr.body in ("FRD", "FLU") else "sensor"}
     extra = m.section("meta", required=False)
     meta |= {k: val for k, val in extra.items() if k not in ("schema", "nav_frame", "body_frame")}
     meta["source"] = {"format": Path(source).suffix.lstrip(".") or "table", "file": Path(source).name,
-                      "map": Path(map_name).name, "nav_frame": nav, "body_frame": body}
+                      "map": Path(map_name).name, "nav_frame": fr.nav, "body_frame": fr.body}
     run = Run(imu=imu.reset_index(drop=True), meta=meta,
               mag=None if mag_df is None else mag_df.reset_index(drop=True),
               attitude=attitude, aiding=aiding, scored=scored)
