@@ -20,8 +20,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import shutil
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -29,6 +27,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from ahrsref.atomic import atomic_file, atomic_folder
 from ahrsref.datasets import validate as v
 from ahrsref.errors import InputError
 
@@ -202,9 +201,7 @@ def write_run(run: Run, run_dir: str | os.PathLike[str]) -> Path:
             raise InputError(f"{dest}: exists and is not a folder (expected a run folder path)")
         if any(dest.iterdir()) and not (dest / "meta.json").is_file():
             raise InputError(f"{dest}: exists, is not empty and is not a run folder; choose another --out")
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent))
-    try:
+    with atomic_folder(dest) as tmp:
         meta = {"schema": v.SCHEMA_VERSION, "nav_frame": "NED", "body_frame": "FRD"} | run.meta
         (tmp / "meta.json").write_text(json.dumps(meta, indent=2, sort_keys=False) + "\n", encoding="utf-8")
         _write_table(run.imu, tmp / "imu.parquet")
@@ -220,16 +217,6 @@ def write_run(run: Run, run_dir: str | os.PathLike[str]) -> Path:
                 _write_table(df, tmp / "aiding" / f"{check_name(name, 'aiding')}.parquet")
         if run.scored is not None:
             _write_table(run.scored, tmp / "scored.parquet")
-        if dest.exists():
-            old = dest.with_name(f".{dest.name}.old-{os.getpid()}")
-            dest.rename(old)
-            tmp.rename(dest)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            tmp.rename(dest)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return dest
 
 
@@ -239,13 +226,6 @@ def write_attitude(run_dir: str | os.PathLike[str], name: str, df: pd.DataFrame)
     folder = Path(run_dir) / "attitude"
     folder.mkdir(exist_ok=True)
     path = folder / f"{check_name(name, 'attitude')}.parquet"
-    fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=".tmp", dir=folder)
-    os.close(fd)
-    try:
-        _write_table(df, Path(tmp))
-        os.chmod(tmp, 0o644)  # as the run's other tables, not mkstemp's 0600
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_file(path) as tmp:  # 0644, as the run's other tables
+        _write_table(df, tmp)
     return path

@@ -8,12 +8,11 @@ body -> NED attitude. Rows without a finite quaternion are left out.
 from __future__ import annotations
 
 import os
-import tempfile
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from ahrsref.atomic import atomic_file
 from ahrsref.errors import InputError
 
 
@@ -25,17 +24,9 @@ def write_tum(df: pd.DataFrame, path: str | os.PathLike[str]) -> int:
     if not ok.any():
         raise InputError(f"{path}: nothing to write (no finite quaternion in the table)")
     rows = np.column_stack([t[ok], np.zeros((int(ok.sum()), 3)), q[ok][:, [1, 2, 3, 0]]])
-    dest = Path(path)
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write("# timestamp tx ty tz qx qy qz qw (ahrsref: attitude body->NED, no position)\n")
-            np.savetxt(fh, rows, fmt=["%.9f"] + ["%.1f"] * 3 + ["%.12f"] * 4)
-        os.replace(tmp, dest)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_file(path) as tmp, tmp.open("w", encoding="utf-8") as fh:
+        fh.write("# timestamp tx ty tz qx qy qz qw (ahrsref: attitude body->NED, no position)\n")
+        np.savetxt(fh, rows, fmt=["%.9f"] + ["%.1f"] * 3 + ["%.12f"] * 4)
     return int(ok.sum())
 
 

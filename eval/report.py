@@ -2,7 +2,8 @@
 report.html (plots embedded), recording.rrd and an evo result zip.
 
 Everything is written into a temporary folder beside ``out_dir`` first and
-moved in only when all of it succeeded (no partial output).
+moved in only when all of it succeeded (`ahrsref.atomic.staged_files`: no
+partial output); the summary files are each written atomically.
 """
 
 from __future__ import annotations
@@ -10,13 +11,12 @@ from __future__ import annotations
 import base64
 import html
 import json
-import os
 import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from ahrsref.atomic import staged_files, write_text
 from ahrsref.eval.metrics import AXES
 from ahrsref.eval.score import ScoreResult, fmt, summary_rows
 
@@ -173,9 +173,7 @@ def write_outputs(res: ScoreResult, out_dir: Path, extra_md: list[str] | None = 
     from ahrsref.eval.plots import score_plots
     from ahrsref.eval.recording import write_recording
 
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
-    try:
+    with staged_files(out_dir) as tmp:
         for name, src in (extra_files or {}).items():
             (tmp / name).parent.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(src, tmp / name)
@@ -187,16 +185,7 @@ def write_outputs(res: ScoreResult, out_dir: Path, extra_md: list[str] | None = 
         md = _markdown(res, plots, extra_md or [])
         (tmp / "report.md").write_text(md, encoding="utf-8")
         (tmp / "report.html").write_text(_html(md, [tmp, out_dir]), encoding="utf-8")
-        out_dir.mkdir(parents=True, exist_ok=True)
-        written = []
-        for f in sorted(tmp.rglob("*")):
-            if f.is_file():
-                dest = out_dir / f.relative_to(tmp)
-                dest.parent.mkdir(parents=True, exist_ok=True)
-                os.replace(f, dest)
-                written.append(dest)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+        written = [out_dir / f.relative_to(tmp) for f in sorted(tmp.rglob("*")) if f.is_file()]
     return written
 
 
@@ -207,15 +196,13 @@ def write_summary(results: list[ScoreResult], out_dir: Path) -> list[Path]:
     rows = summary_rows(results)
     df = pd.DataFrame(rows)
     df.insert(1, "folder", [r.details.get("folder", "") for r in results])
-    out_dir.mkdir(parents=True, exist_ok=True)
     csv = out_dir / "summary.csv"
-    df.to_csv(csv, index=False)
+    write_text(csv, df.to_csv(index=False))
     cols = ["run", "samples", *[f"{k}_rms" for k in AXES], "pass"]
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for r in rows:
         lines.append("| " + " | ".join(fmt(r[c]) if isinstance(r[c], float) else str(r[c]) for c in cols) + " |")
-    md = out_dir / "summary.md"
-    md.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    md = write_text(out_dir / "summary.md", "\n".join(lines) + "\n")
     return [csv, md]
 
 

@@ -1,0 +1,124 @@
+"""All-or-nothing writes: one file, one folder, or a set of files merged into a folder.
+
+Every writer builds its output beside the destination (a hidden temporary
+name in the same folder, so the final move is a rename on one file system)
+and moves it in only when the build finished; on any exception (Ctrl-C
+included) the temporary is removed and the destination is as it was.
+
+* `atomic_file(path)`: a context manager yielding a temporary path; on success
+  ``os.replace(tmp, path)``. The file ends with mode ``0o644`` (the mode of
+  every table of a run), not ``tempfile.mkstemp``'s ``0o600``.
+  `write_bytes` / `write_text` are the one-call forms.
+* `atomic_folder(path)`: yields an empty temporary sibling folder; on success
+  the old folder (if any) is renamed aside, the new one renamed into place and
+  the old one removed. A failure of the second rename puts the old one back.
+  The folder ends with mode ``0o755``.
+* `staged_files(path)`: yields an empty temporary sibling folder; on success
+  each file in it is moved into ``path`` (created if needed), replacing a file
+  of the same name and leaving other files of ``path`` alone. Each file is
+  replaced atomically; the set is complete or, on a failure while building,
+  not started.
+
+Standard library only (layer 0).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+FILE_MODE = 0o644
+FOLDER_MODE = 0o755
+
+__all__ = ["FILE_MODE", "FOLDER_MODE", "atomic_file", "atomic_folder", "staged_files", "write_bytes",
+           "write_text"]
+
+
+@contextmanager
+def atomic_file(path: str | os.PathLike[str], mode: int = FILE_MODE) -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; moved onto ``path`` when the block succeeds."""
+    dest = Path(path)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    fd, name = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent)
+    os.close(fd)
+    tmp = Path(name)
+    try:
+        yield tmp
+        os.chmod(tmp, mode)
+        os.replace(tmp, dest)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def write_bytes(path: str | os.PathLike[str], data: bytes, mode: int = FILE_MODE) -> Path:
+    """Write ``data`` to ``path`` atomically; returns the path."""
+    with atomic_file(path, mode) as tmp:
+        tmp.write_bytes(data)
+    return Path(path)
+
+
+def write_text(path: str | os.PathLike[str], text: str, encoding: str = "utf-8", mode: int = FILE_MODE) -> Path:
+    """Write ``text`` to ``path`` atomically; returns the path."""
+    return write_bytes(path, text.encode(encoding), mode)
+
+
+def _temp_sibling(dest: Path) -> Path:
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent))
+    tmp.chmod(FOLDER_MODE)
+    return tmp
+
+
+def _swap_in(tmp: Path, dest: Path) -> None:
+    if not dest.exists():
+        tmp.rename(dest)
+        return
+    old = dest.with_name(f".{dest.name}.old-{os.getpid()}")
+    if old.exists():
+        shutil.rmtree(old)
+    dest.rename(old)
+    try:
+        tmp.rename(dest)
+    except BaseException:
+        old.rename(dest)
+        raise
+    shutil.rmtree(old, ignore_errors=True)
+
+
+@contextmanager
+def atomic_folder(path: str | os.PathLike[str]) -> Iterator[Path]:
+    """Yield an empty temporary folder beside ``path``; it replaces ``path`` when the block succeeds.
+
+    The caller decides beforehand whether an existing ``path`` may be replaced.
+    """
+    dest = Path(path)
+    tmp = _temp_sibling(dest)
+    try:
+        yield tmp
+        _swap_in(tmp, dest)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+@contextmanager
+def staged_files(path: str | os.PathLike[str]) -> Iterator[Path]:
+    """Yield an empty temporary folder beside ``path``; its files are moved into ``path`` on success."""
+    dest = Path(path)
+    tmp = _temp_sibling(dest)
+    try:
+        yield tmp
+        dest.mkdir(parents=True, exist_ok=True)
+        for f in sorted(tmp.rglob("*")):
+            if f.is_file():
+                target = dest / f.relative_to(tmp)
+                target.parent.mkdir(parents=True, exist_ok=True)
+                os.chmod(f, FILE_MODE)
+                os.replace(f, target)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
