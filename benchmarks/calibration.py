@@ -53,7 +53,7 @@ def main() -> None:
     print("|---|---|---|---|")
     for s in (seed, seed + 1, seed + 2):
         sim = simulate("sixpos", seed=s, sensor=sensor)
-        res = calibrate(sim.run, residual_check=False)
+        res = calibrate(sim.run)
         a, g = res.accel, res.gyro
         assert g is not None
         b_err = (a.bias_m_s2 - np.asarray(sim.run.meta["simulation"]["accel_bias_m_s2"])) / (1e-3 * G0_M_S2)
@@ -67,11 +67,11 @@ def main() -> None:
     print()
     print("| fms | magnetometer calibration | heading RMS / max [deg] | 3-sigma coverage (heading) |")
     print("|---|---|---|---|")
-    tumble_cal = calibrate(simulate("tumble", seed=seed + 100).run, residual_check=False)
+    tumble_cal = calibrate(simulate("tumble", seed=seed + 100).run)
     for cond in ("I", "II"):
         run = simulate("fms", seed=seed, condition=cond).run
         truth = run.meta["simulation"]
-        own = calibrate(run, residual_check=False)
+        own = calibrate(run)
         cases = (
             ("none, graph states off", None, "off"),
             ("none, graph hard-iron states (default)", None, "auto"),

@@ -43,9 +43,9 @@ def _err(run, q):  # type: ignore[no-untyped-def]
 
 def main() -> None:
     set_quiet(True)
-    run = simulate("mission", seed=1, duration_s=3600.0, sample_ekf=False).run
+    run = simulate("mission", seed=1, duration_s=3600.0).run
     t0 = time.perf_counter()
-    replay(simulate("fms", seed=1, duration_s=5.0, sample_ekf=False).run)
+    replay(simulate("fms", seed=1, duration_s=5.0).run)
     compile_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     replay(run, calibration=_cal(run))
@@ -56,7 +56,7 @@ def main() -> None:
     print("| profile | RMS roll / pitch / heading [deg] | max [deg] | spec (1 / 1 / 3 deg, max) |")
     print("|---|---|---|---|")
     for prof, cond in (("static", "I"), ("kinematic", "I"), ("fms", "I"), ("fms", "II")):
-        r = simulate(prof, seed=21, condition=cond, sample_ekf=False).run
+        r = simulate(prof, seed=21, condition=cond).run
         e = _err(r, replay(r, calibration=_cal(r)).q_nb_wxyz)[r.t_s > r.t_s[0] + 30.0]
         rms, mx = np.sqrt(np.mean(e**2, axis=0)), np.abs(e).max(axis=0)
         ok = mx[0] < 1 and mx[1] < 1 and mx[2] < 3
@@ -67,7 +67,7 @@ def main() -> None:
     print("\n| fms | speed correction | G-slave | roll RMS / max in turns [deg] | pitch RMS / max in turns [deg] |")
     print("|---|---|---|---|---|")
     for cond in ("I", "II"):
-        r = simulate("fms", seed=21, condition=cond, sample_ekf=False).run
+        r = simulate("fms", seed=21, condition=cond).run
         from ahrsref.eval.align import body_rates
 
         qt = r.attitude["truth"][["qw", "qx", "qy", "qz"]].to_numpy()

@@ -3,8 +3,10 @@
 Parts: the magnetometer fit (`ahrsref.calibration.mag`), the gyro bias from
 rest and the accelerometer bias/scale from static positions
 (`ahrsref.calibration.inertial`), a comparison with the World Magnetic Model
-where meta.json gives ``location`` and ``date``, and the smoother's own
-estimate of the residual hard iron left after the fit.
+where meta.json gives ``location`` and ``date``. The smoother's own estimate
+of the residual hard iron left after the fit (``smoother_residual_ut``, NaN
+here) is filled in by `ahrsref.pipelines.calibrate_run`, which may use the
+smoother (this package may not).
 
 World Magnetic Model: `pygeomag` (a pure-Python port of NOAA's WMM that ships
 the WMM2025 coefficients, valid 2025-2030; no compiled parts, so it installs
@@ -29,9 +31,6 @@ from ahrsref.calibration.mag import MagCalibration, calibrate_mag
 from ahrsref.datasets.run import Run
 from ahrsref.errors import AhrsrefWarning, InputError
 
-#: Seconds of the run the smoother's residual-hard-iron check uses (its cost stays small).
-RESIDUAL_CHECK_S = 300.0
-
 
 @dataclass
 class CalibrationResult:
@@ -42,8 +41,8 @@ class CalibrationResult:
     accel: AccelCalibration
     dip_deg: float
     wmm: dict[str, Any] | None
-    smoother_residual_ut: np.ndarray
-    smoother_residual_sigma_ut: np.ndarray
+    smoother_residual_ut: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    smoother_residual_sigma_ut: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
     notes: list[str] = field(default_factory=list)
 
     def to_json(self) -> dict[str, Any]:
@@ -118,22 +117,7 @@ def measured_dip(f_b: np.ndarray, mag_cal: np.ndarray, rest: np.ndarray) -> floa
     return float(90.0 - ang.mean())
 
 
-def _smoother_residual(run: Run, cal: MagCalibration) -> tuple[np.ndarray, np.ndarray]:
-    """The smoother's residual hard iron over the first `RESIDUAL_CHECK_S` with ``cal`` applied."""
-    from ahrsref.smoother.attitude import smooth_attitude
-    from ahrsref.smoother.params import SmootherParams
-
-    t = run.t_s
-    i1 = int(np.searchsorted(t, t[0] + RESIDUAL_CHECK_S))
-    part = run.slice(0, max(i1, min(t.size, 20)))
-    calibration = {"mag": {"hard_iron_uT": cal.hard_iron_ut.tolist(), "soft_iron": cal.soft_iron.tolist()}}
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", AhrsrefWarning)  # its warnings were given when the run was read
-        res = smooth_attitude(part, SmootherParams(mag_states="on"), calibration)
-    return res.hard_iron_ut, res.hard_iron_sigma_ut
-
-
-def calibrate(run: Run, fit: str = "auto", residual_check: bool = True, source: str | None = None) -> CalibrationResult:
+def calibrate(run: Run, fit: str = "auto", source: str | None = None) -> CalibrationResult:
     """Calibrate ``run`` (magnetometer, gyro bias, accelerometer) with ``fit`` for the field.
 
     ``source`` (the run folder) names the files in error messages.
@@ -173,12 +157,4 @@ def calibrate(run: Run, fit: str = "auto", residual_check: bool = True, source: 
                      "for 2 s or more)")
     if not acc.estimable:
         notes.append(f"accelerometer: not estimable: {acc.reason}")
-    resid = np.full(3, np.nan)
-    resid_sig = np.full(3, np.nan)
-    if residual_check:
-        try:
-            resid, resid_sig = _smoother_residual(run, mag)
-        except (InputError, RuntimeError) as exc:  # a diagnostic: its failure does not stop the calibration
-            notes.append(f"smoother residual hard iron: not computed ({str(exc).strip().splitlines()[0]})")
-    return CalibrationResult(mag=mag, gyro=g, accel=acc, dip_deg=dip, wmm=wmm, smoother_residual_ut=resid,
-                             smoother_residual_sigma_ut=resid_sig, notes=notes)
+    return CalibrationResult(mag=mag, gyro=g, accel=acc, dip_deg=dip, wmm=wmm, notes=notes)

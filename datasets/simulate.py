@@ -46,10 +46,13 @@ a figure: gyro drift 100 deg/h, accelerometer bias 1 mg, 100 Hz):
 
 Also written: ``aiding/speed`` (10 Hz, speed + noise), ``aiding/depth`` (10 Hz,
 fms and mission only), ``attitude/truth`` with the true gyro bias as extra
-columns ``bias_gx, bias_gy, bias_gz`` [rad/s], and ``attitude/ekf``: the seed
-paper's EKF (`ahrsref.filters.ekf`) replayed on the simulated data with its
-default parameters and the true magnetometer calibration.
+columns ``bias_gx, bias_gy, bias_gz`` [rad/s]. Sensor data only: the seed
+paper's EKF replayed on them (``attitude/ekf``) is added by
+`ahrsref.pipelines.simulate_run`.
 
+Random streams (`Streams`): one generator per source (profile, gyro and
+accelerometer turn-on bias, gyro noise, accelerometer noise, magnetometer
+noise, bias walk, aiding noise), spawned from ``np.random.SeedSequence(seed)``.
 Deterministic for a seed.
 """
 
@@ -58,7 +61,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import pandas as pd
@@ -73,7 +76,7 @@ from ahrsref.geometry import (
 )
 from ahrsref.progress import progress
 
-__all__ = ["PROFILES", "SensorModel", "Simulation", "load_sensor_model", "simulate"]
+__all__ = ["PROFILES", "SensorModel", "Simulation", "Streams", "load_sensor_model", "simulate"]
 
 PROFILES = ("static", "kinematic", "fms", "mission", "tumble", "sixpos")
 DEFAULT_DURATION_S = {"static": 300.0, "kinematic": 300.0, "fms": 180.0, "mission": 3600.0,
@@ -335,7 +338,7 @@ class Simulation:
     """A simulated run and the truth behind its sensor errors.
 
     Attributes:
-        run: the run (imu, mag, attitude truth and ekf, aiding, meta).
+        run: the run (imu, mag, attitude truth, aiding, meta).
         omega_b_rad_s: (N, 3) noise-free body rate w.r.t. the nav frame at
             ``t_k + dt/2`` (no bias, no Earth rate).
         earth_rate_b_rad_s: (N, 3) Earth rate in the body frame at ``t_k + dt/2``.
@@ -359,92 +362,110 @@ class Simulation:
 _CHUNK = 100_000
 
 
-def _ekf_error(t: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Slowly varying nav-frame error angles (N, 3) [rad]: yaw, pitch, roll."""
-    out = np.zeros((t.size, 3))
-    for axis, rms_deg in enumerate((1.5, 0.3, 0.3)):
-        amps = rng.uniform(0.5, 1.0, 3)
-        amps *= rms_deg / math.sqrt(0.5 * float(np.sum(amps**2)))
-        for a, hz, ph in zip(amps, rng.uniform(1 / 400.0, 1 / 40.0, 3), rng.uniform(0, 2 * math.pi, 3),
-                             strict=True):
-            out[:, axis] += a * _DEG * np.sin(2 * math.pi * hz * t + ph)
-    return out
+class Streams(NamedTuple):
+    """One random generator per physical source, all spawned from ``SeedSequence(seed)``.
+
+    Each source draws from its own stream, so changing how one is drawn (a
+    longer run, another chunk size, a new noise term) leaves the others as
+    they were for the same seed.
+    """
+
+    profile: np.random.Generator
+    bias: np.random.Generator        # gyro turn-on bias b_g0, then accelerometer bias b_a
+    gyro_noise: np.random.Generator
+    accel_noise: np.random.Generator
+    mag_noise: np.random.Generator
+    bias_walk: np.random.Generator
+    aiding: np.random.Generator      # speed, then depth noise
+
+    @classmethod
+    def from_seed(cls, seed: int) -> Streams:
+        children = np.random.SeedSequence(seed).spawn(len(cls._fields))
+        return cls(*(np.random.default_rng(c) for c in children))
 
 
-def simulate(profile: str, seed: int = 0, duration_s: float | None = None,
-             condition: str = "I", sensor: SensorModel | None = None, sample_ekf: bool = True) -> Simulation:
-    """Simulate ``profile`` (one of `PROFILES`) with ``sensor`` and ``seed``; with
-    ``sample_ekf`` the run's ``attitude/ekf`` is the EKF replayed on its data."""
-    sensor = sensor or SensorModel()
-    rng = np.random.default_rng(seed)
-    prof = make_profile(profile, duration_s, rng, condition)
-    fs = float(sensor.sample_rate_hz)
-    dt = 1.0 / fs
-    n = round(prof.duration_s * fs) + 1
-    t_all = np.arange(n) * dt
+@dataclass(frozen=True)
+class _Errors:
+    """The sensor's error terms for one simulation (see the module docs' sensor model)."""
 
-    b_g0 = rng.normal(0.0, sensor.gyro_bias_rad_s, 3)
-    b_a = rng.normal(0.0, sensor.accel_bias_m_s2, 3)
-    a_soft = np.asarray(sensor.soft_iron_distortion, dtype=np.float64)
-    gyro_scale = np.eye(3) + np.asarray(sensor.gyro_scale_misalignment, dtype=np.float64)
-    h_hard = np.asarray(sensor.hard_iron_ut, dtype=np.float64)
-    accel_scale = 1.0 + np.asarray(sensor.accel_scale_error, dtype=np.float64)
-    m_n = sensor.field_n_ut()
-    w_ie_n = sensor.earth_rate_n_rad_s()
+    b_g0: np.ndarray        # (3,) gyro turn-on bias [rad/s]
+    b_a: np.ndarray         # (3,) accelerometer bias [m/s^2]
+    gyro_matrix: np.ndarray  # (3, 3) I + E
+    accel_scale: np.ndarray  # (3,) 1 + s_a
+    soft: np.ndarray        # (3, 3) A
+    hard_ut: np.ndarray     # (3,) h [uT]
+    m_n_ut: np.ndarray      # (3,) field in NED [uT]
+    w_ie_n: np.ndarray      # (3,) Earth rate in NED [rad/s]
+    sig_g: float            # white noise std per sample [rad/s]
+    sig_a: float            # [m/s^2]
+    sig_m: float            # [uT]
+    sig_rw: float           # bias-walk step std per sample [rad/s]
+
+    @classmethod
+    def draw(cls, sensor: SensorModel, rng: np.random.Generator) -> _Errors:
+        fs = float(sensor.sample_rate_hz)
+        return cls(b_g0=rng.normal(0.0, sensor.gyro_bias_rad_s, 3), b_a=rng.normal(0.0, sensor.accel_bias_m_s2, 3),
+                   gyro_matrix=np.eye(3) + np.asarray(sensor.gyro_scale_misalignment, dtype=np.float64),
+                   accel_scale=1.0 + np.asarray(sensor.accel_scale_error, dtype=np.float64),
+                   soft=np.asarray(sensor.soft_iron_distortion, dtype=np.float64),
+                   hard_ut=np.asarray(sensor.hard_iron_ut, dtype=np.float64), m_n_ut=sensor.field_n_ut(),
+                   w_ie_n=sensor.earth_rate_n_rad_s(), sig_g=sensor.gyro_noise_rad_s_rthz * math.sqrt(fs),
+                   sig_a=sensor.accel_noise_m_s2_rthz * math.sqrt(fs), sig_m=sensor.mag_noise_ut_rthz * math.sqrt(fs),
+                   sig_rw=sensor.gyro_bias_rw_rad_s_rts * math.sqrt(1.0 / fs))
+
+
+def _truth_chunk(prof: Profile, t: np.ndarray, dt: float, w_ie_n: np.ndarray) -> dict[str, np.ndarray]:
+    """Noise-free motion at ``t``: q_nb, R_nb, body rate and Earth rate at the midpoints, f_b, v_n."""
     g_n = np.array([0.0, 0.0, G0_M_S2])
-    sig_g = sensor.gyro_noise_rad_s_rthz * math.sqrt(fs)
-    sig_a = sensor.accel_noise_m_s2_rthz * math.sqrt(fs)
-    sig_m = sensor.mag_noise_ut_rthz * math.sqrt(fs)
-    sig_rw = sensor.gyro_bias_rw_rad_s_rts * math.sqrt(dt)
+    psi, theta, phi, psi_d, theta_d, phi_d, u, u_d = prof.euler(t)
+    q_nb = quat_from_euler_zyx(psi, theta, phi)
+    r_nb = quat_to_matrix(q_nb)
+    psi_m, theta_m, phi_m, psi_dm, theta_dm, phi_dm, _, _ = prof.euler(t + 0.5 * dt)
+    omega_m = body_rate(psi_dm, theta_m, phi_m, theta_dm, phi_dm)
+    r_nb_m = quat_to_matrix(quat_from_euler_zyx(psi_m, theta_m, phi_m))
+    omega = body_rate(psi_d, theta, phi, theta_d, phi_d)
+    v_b = np.zeros((t.size, 3))
+    v_b[:, 0] = u
+    f_b = np.cross(omega, v_b) - np.einsum("nji,j->ni", r_nb, g_n)
+    f_b[:, 0] += u_d
+    return {"q": q_nb, "r_nb": r_nb, "omega": omega_m, "wie": np.einsum("nji,j->ni", r_nb_m, w_ie_n),
+            "f": f_b, "v": np.einsum("nij,nj->ni", r_nb, v_b)}
 
-    cols: dict[str, list[np.ndarray]] = {k: [] for k in
-                                         ("q", "gyro", "acc", "mag", "omega", "wie", "bias", "f", "v")}
-    bias_state = b_g0.copy()
+
+def _simulate_samples(prof: Profile, n: int, dt: float, err: _Errors, rng: Streams,
+                      label: str) -> dict[str, np.ndarray]:
+    """Truth and sensor samples (see the module docs' sensor model), built in chunks of `_CHUNK`."""
+    t_all = np.arange(n) * dt
+    keys = ("q", "gyro", "acc", "mag", "omega", "wie", "bias", "f", "v")
+    cols: dict[str, list[np.ndarray]] = {k: [] for k in keys}
+    bias_state = err.b_g0.copy()
     chunks = range(0, n, _CHUNK)
-    for i0 in progress(chunks, f"simulate {profile}", total=len(chunks), unit="chunk"):
+    for i0 in progress(chunks, label, total=len(chunks), unit="chunk"):
         t = t_all[i0:i0 + _CHUNK]
-        psi, theta, phi, psi_d, theta_d, phi_d, u, u_d = prof.euler(t)
-        q_nb = quat_from_euler_zyx(psi, theta, phi)
-        r_nb = quat_to_matrix(q_nb)
-        tm = t + 0.5 * dt
-        psi_m, theta_m, phi_m, psi_dm, theta_dm, phi_dm, _, _ = prof.euler(tm)
-        omega_m = body_rate(psi_dm, theta_m, phi_m, theta_dm, phi_dm)
-        r_nb_m = quat_to_matrix(quat_from_euler_zyx(psi_m, theta_m, phi_m))
-        wie_b = np.einsum("nji,j->ni", r_nb_m, w_ie_n)
-        omega = body_rate(psi_d, theta, phi, theta_d, phi_d)
-        v_b = np.zeros((t.size, 3))
-        v_b[:, 0] = u
-        f_b = np.cross(omega, v_b) - np.einsum("nji,j->ni", r_nb, g_n)
-        f_b[:, 0] += u_d
-        steps = rng.normal(0.0, sig_rw, (t.size, 3))
+        tr = _truth_chunk(prof, t, dt, err.w_ie_n)
+        steps = rng.bias_walk.normal(0.0, err.sig_rw, (t.size, 3))
         steps[0] = 0.0 if i0 == 0 else steps[0]
         bias = bias_state + np.cumsum(steps, axis=0)
         bias_state = bias[-1]
-        gyro = (omega_m + wie_b) @ gyro_scale.T + bias + rng.normal(0.0, sig_g, (t.size, 3))
-        acc = f_b * accel_scale + b_a + rng.normal(0.0, sig_a, (t.size, 3))
-        m_b = np.einsum("nji,j->ni", r_nb, m_n)
-        mag = m_b @ a_soft.T + h_hard + rng.normal(0.0, sig_m, (t.size, 3))
-        for k, a in (("q", q_nb), ("gyro", gyro), ("acc", acc), ("mag", mag), ("omega", omega_m),
-                     ("wie", wie_b), ("bias", bias), ("f", f_b),
-                     ("v", np.einsum("nij,nj->ni", r_nb, v_b))):
-            cols[k].append(a)
+        tr["bias"] = bias
+        tr["gyro"] = ((tr["omega"] + tr["wie"]) @ err.gyro_matrix.T + bias
+                      + rng.gyro_noise.normal(0.0, err.sig_g, (t.size, 3)))
+        tr["acc"] = tr["f"] * err.accel_scale + err.b_a + rng.accel_noise.normal(0.0, err.sig_a, (t.size, 3))
+        m_b = np.einsum("nji,j->ni", tr["r_nb"], err.m_n_ut)
+        tr["mag"] = m_b @ err.soft.T + err.hard_ut + rng.mag_noise.normal(0.0, err.sig_m, (t.size, 3))
+        for k in keys:
+            cols[k].append(tr[k])
     arr = {k: np.concatenate(v) for k, v in cols.items()}
+    arr["t"] = t_all
+    return arr
 
-    imu = pd.DataFrame({"t": t_all, "gx": arr["gyro"][:, 0], "gy": arr["gyro"][:, 1],
-                        "gz": arr["gyro"][:, 2], "ax": arr["acc"][:, 0], "ay": arr["acc"][:, 1],
-                        "az": arr["acc"][:, 2]})
-    mag_df = pd.DataFrame({"t": t_all, "mx": arr["mag"][:, 0], "my": arr["mag"][:, 1],
-                           "mz": arr["mag"][:, 2]})
-    q = arr["q"]
-    truth = pd.DataFrame({"t": t_all, "qw": q[:, 0], "qx": q[:, 1], "qy": q[:, 2], "qz": q[:, 3],
-                          "bias_gx": arr["bias"][:, 0], "bias_gy": arr["bias"][:, 1],
-                          "bias_gz": arr["bias"][:, 2]})
-    # the draws of the old degraded-truth placeholder are kept, so a seed gives the
-    # same aiding noise as before the EKF replay replaced it
-    _ekf_error(t_all, rng)
 
-    step = max(1, round(fs / sensor.aiding_rate_hz))
-    ia = np.arange(0, n, step)
+def _aiding(prof: Profile, arr: dict[str, np.ndarray], sensor: SensorModel, dt: float,
+            rng: np.random.Generator) -> dict[str, pd.DataFrame]:
+    """``speed`` (and ``depth`` for profiles with a start depth) at the aiding rate, with noise."""
+    t_all = arr["t"]
+    step = max(1, round(float(sensor.sample_rate_hz) / sensor.aiding_rate_hz))
+    ia = np.arange(0, t_all.size, step)
     speed_true = np.linalg.norm(arr["v"], axis=1)
     aiding = {"speed": pd.DataFrame({
         "t": t_all[ia],
@@ -456,15 +477,19 @@ def simulate(profile: str, seed: int = 0, duration_s: float | None = None,
             [[0.0], np.cumsum(0.5 * (v_down[1:] + v_down[:-1]) * dt)])
         aiding["depth"] = pd.DataFrame({
             "t": t_all[ia], "depth_m": depth[ia] + rng.normal(0.0, sensor.depth_noise_m, ia.size)})
+    return aiding
 
+
+def _meta(profile: str, seed: int, condition: str, prof: Profile, sensor: SensorModel, err: _Errors,
+          nominal_speed_m_s: float) -> dict[str, Any]:
     sensor_dict: dict[str, Any] = asdict(sensor)
-    meta: dict[str, Any] = {
+    return {
         "schema": 1,
         "name": f"sim-{profile}{'-' + condition if profile == 'fms' else ''}-seed{seed}",
         "nav_frame": "NED",
         "body_frame": "FRD",
-        "sample_rate_hz": fs,
-        "nominal_speed_m_s": float(np.median(speed_true)),
+        "sample_rate_hz": float(sensor.sample_rate_hz),
+        "nominal_speed_m_s": nominal_speed_m_s,
         "magnetic": {"declination_deg": sensor.declination_deg, "dip_deg": sensor.dip_deg,
                      "field_uT": sensor.field_ut},
         "source": {"format": "simulate", "profile": profile, "seed": seed,
@@ -472,21 +497,38 @@ def simulate(profile: str, seed: int = 0, duration_s: float | None = None,
                    **({"condition": condition} if profile == "fms" else {})},
         "simulation": {
             "sensor": sensor_dict,
-            "gyro_bias0_rad_s": b_g0.tolist(),
-            "accel_bias_m_s2": b_a.tolist(),
-            "hard_iron_uT": h_hard.tolist(),
-            "soft_iron": np.linalg.inv(a_soft).tolist(),
-            "ekf": "ahrsref.filters.ekf replayed on these data with its default parameters and the "
-                   "true magnetometer calibration (the onboard filter is taken as calibrated)",
+            "gyro_bias0_rad_s": err.b_g0.tolist(),
+            "accel_bias_m_s2": err.b_a.tolist(),
+            "hard_iron_uT": err.hard_ut.tolist(),
+            "soft_iron": np.linalg.inv(err.soft).tolist(),
         },
     }
-    run = Run(imu=imu, meta=meta, mag=mag_df, attitude={"truth": truth}, aiding=aiding)
-    if sample_ekf:
-        from ahrsref.filters.ekf import replay
 
-        truth_cal = meta["simulation"]
-        cal = {"mag": {"hard_iron_uT": truth_cal["hard_iron_uT"], "soft_iron": truth_cal["soft_iron"]}}
-        run.attitude["ekf"] = replay(run, calibration=cal).table()
+
+def simulate(profile: str, seed: int = 0, duration_s: float | None = None,
+             condition: str = "I", sensor: SensorModel | None = None) -> Simulation:
+    """Simulate ``profile`` (one of `PROFILES`) with ``sensor`` and ``seed``: sensor data,
+    aiding and ``attitude/truth`` (the EKF replay is `ahrsref.pipelines.simulate_run`'s)."""
+    sensor = sensor or SensorModel()
+    rng = Streams.from_seed(seed)
+    prof = make_profile(profile, duration_s, rng.profile, condition)
+    err = _Errors.draw(sensor, rng.bias)
+    dt = 1.0 / float(sensor.sample_rate_hz)
+    n = round(prof.duration_s * float(sensor.sample_rate_hz)) + 1
+    arr = _simulate_samples(prof, n, dt, err, rng, f"simulate {profile}")
+    t_all = arr["t"]
+    imu = pd.DataFrame({"t": t_all, "gx": arr["gyro"][:, 0], "gy": arr["gyro"][:, 1],
+                        "gz": arr["gyro"][:, 2], "ax": arr["acc"][:, 0], "ay": arr["acc"][:, 1],
+                        "az": arr["acc"][:, 2]})
+    mag_df = pd.DataFrame({"t": t_all, "mx": arr["mag"][:, 0], "my": arr["mag"][:, 1],
+                           "mz": arr["mag"][:, 2]})
+    q = arr["q"]
+    truth = pd.DataFrame({"t": t_all, "qw": q[:, 0], "qx": q[:, 1], "qy": q[:, 2], "qz": q[:, 3],
+                          "bias_gx": arr["bias"][:, 0], "bias_gy": arr["bias"][:, 1],
+                          "bias_gz": arr["bias"][:, 2]})
+    aiding = _aiding(prof, arr, sensor, dt, rng.aiding)
+    meta = _meta(profile, seed, condition, prof, sensor, err, float(np.median(np.linalg.norm(arr["v"], axis=1))))
+    run = Run(imu=imu, meta=meta, mag=mag_df, attitude={"truth": truth}, aiding=aiding)
     return Simulation(run=run, omega_b_rad_s=arr["omega"], earth_rate_b_rad_s=arr["wie"],
-                      gyro_bias_rad_s=arr["bias"], accel_bias_m_s2=b_a, f_b_m_s2=arr["f"],
+                      gyro_bias_rad_s=arr["bias"], accel_bias_m_s2=err.b_a, f_b_m_s2=arr["f"],
                       v_n_m_s=arr["v"], sensor=sensor)

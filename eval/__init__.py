@@ -1,5 +1,9 @@
-"""Alignment, metrics, spec checks, reports, plots and rerun recordings.
+"""Alignment, metrics, spec checks, reports, plots, rerun recordings and evo zips.
 
-Built so far: the calibration plots (`ahrsref.eval.plots`). Only this
-package's rendering modules may import matplotlib or rerun, lazily.
+Numbers: `align` (time offset, mounting, heading offset), `metrics` (errors
+and their statistics), `score` (`score_tracks` / `score` -> `ScoreResult`).
+Rendering: `report` (metrics.json, details.json, report.md/.html),
+`plots` (matplotlib figures), `recording` (rerun), `evo` (evo result zips).
+Only the rendering modules import matplotlib or rerun, and lazily, inside
+the functions that draw.
 """

@@ -1,4 +1,7 @@
-"""Figures, rendered with matplotlib (Agg) into PNG files.
+"""Figures, rendered with matplotlib into PNG files.
+
+Each is a `matplotlib.figure.Figure` of its own, saved and dropped: no pyplot,
+no `matplotlib.use()` (which would switch a notebook's live backend).
 
 Calibration figures (`calibration_plots`):
 
@@ -18,13 +21,11 @@ from typing import Any
 import numpy as np
 
 
-def _pyplot() -> Any:
-    import matplotlib
+def _figure(figsize: tuple[float, float]) -> Any:
+    """A figure of its own (no pyplot state, no backend switch: a live Jupyter session is left alone)."""
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+    return Figure(figsize=figsize)
 
 
 def calibration_plots(raw_ut: np.ndarray, cal: Any, out_dir: Path, level: np.ndarray | None = None) -> list[Path]:
@@ -32,7 +33,6 @@ def calibration_plots(raw_ut: np.ndarray, cal: Any, out_dir: Path, level: np.nda
     `MagCalibration` into ``out_dir``; returns their paths. ``level`` (N,)
     marks the samples taken near level: the horizontal-field figure shows
     those (as the paper's rate-table circle) when there are at least 50."""
-    plt = _pyplot()
     out_dir.mkdir(parents=True, exist_ok=True)
     raw = np.asarray(raw_ut, dtype=np.float64)
     step = max(1, raw.shape[0] // 5000)  # enough points to see, few enough to draw
@@ -49,7 +49,8 @@ def calibration_plots(raw_ut: np.ndarray, cal: Any, out_dir: Path, level: np.nda
     rad = float(np.sqrt(max(f * f - cz * cz, 0.0)))
     circle_c = np.column_stack([rad * np.cos(theta), rad * np.sin(theta), np.full(theta.size, cz)])
     circle_raw = circle_c @ np.linalg.inv(cal.soft_iron).T + cal.hard_iron_ut
-    fig, ax = plt.subplots(1, 2, figsize=(10, 5))
+    fig = _figure((10, 5))
+    ax = fig.subplots(1, 2)
     for a, pts, curve, title in ((ax[0], r_h, circle_raw, "before (raw)"),
                                  (ax[1], c_h, circle_c, "after (calibrated)")):
         a.plot(pts[:, 0], pts[:, 1], ".", ms=2, alpha=0.4, label="samples")
@@ -66,9 +67,8 @@ def calibration_plots(raw_ut: np.ndarray, cal: Any, out_dir: Path, level: np.nda
     fig.tight_layout()
     paths.append(out_dir / "mag_horizontal.png")
     fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
 
-    fig = plt.figure(figsize=(10, 5))
+    fig = _figure((10, 5))
     u, v = np.mgrid[0:2 * np.pi:24j, 0:np.pi:12j]
     sphere = [f * np.cos(u) * np.sin(v), f * np.sin(u) * np.sin(v), f * np.cos(v)]
     for i, (pts, title) in enumerate(((r - cal.hard_iron_ut, "raw - hard iron"), (c, "calibrated"))):
@@ -84,9 +84,9 @@ def calibration_plots(raw_ut: np.ndarray, cal: Any, out_dir: Path, level: np.nda
     fig.tight_layout()
     paths.append(out_dir / "mag_sphere.png")
     fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
 
-    fig, a = plt.subplots(figsize=(7, 4))
+    fig = _figure((7, 4))
+    a = fig.subplots()
     n_raw, n_cal = np.linalg.norm(raw, axis=1), np.linalg.norm(cal.apply(raw), axis=1)
     bins = np.linspace(min(n_raw.min(), n_cal.min()), max(n_raw.max(), n_cal.max()), 80)
     a.hist(n_raw, bins=bins, alpha=0.6, label=f"raw ({100 * n_raw.std() / n_raw.mean():.1f} %)")
@@ -98,7 +98,6 @@ def calibration_plots(raw_ut: np.ndarray, cal: Any, out_dir: Path, level: np.nda
     fig.tight_layout()
     paths.append(out_dir / "mag_norm_hist.png")
     fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
     return paths
 
 
@@ -109,7 +108,6 @@ def score_plots(res: Any, out_dir: Path) -> list[Path]:
     the heading panel is the seed paper's Figure 5 / 8 view)."""
     from ahrsref.geometry import quat_to_euler_zyx
 
-    plt = _pyplot()
     out_dir.mkdir(parents=True, exist_ok=True)
     t = res.t_s - res.t_s[0]
     m = res.mask
@@ -119,7 +117,8 @@ def score_plots(res: Any, out_dir: Path) -> list[Path]:
     limits = (res.roll_pitch_limit_deg, res.roll_pitch_limit_deg, res.heading_limit_deg)
     paths = []
 
-    fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
+    fig = _figure((10, 8))
+    axes = fig.subplots(3, 1, sharex=True)
     for i, (a, k, lim) in enumerate(zip(axes, names, limits, strict=True)):
         e = np.where(m, res.errors_deg[k], np.nan)
         a.plot(t[sl], e[sl], lw=0.8, label=f"{res.estimate} - {res.reference}")
@@ -136,9 +135,9 @@ def score_plots(res: Any, out_dir: Path) -> list[Path]:
     fig.tight_layout()
     paths.append(out_dir / "errors_time.png")
     fig.savefig(paths[-1], dpi=100)
-    plt.close(fig)
 
-    fig, axes = plt.subplots(1, 3, figsize=(12, 3.6))
+    fig = _figure((12, 3.6))
+    axes = fig.subplots(1, 3)
     for a, k, lim in zip(axes, names, limits, strict=True):
         e = res.errors_deg[k][m]
         lo, hi = float(e.min()), float(e.max())
@@ -151,9 +150,9 @@ def score_plots(res: Any, out_dir: Path) -> list[Path]:
     fig.tight_layout()
     paths.append(out_dir / "errors_hist.png")
     fig.savefig(paths[-1], dpi=100)
-    plt.close(fig)
 
-    fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
+    fig = _figure((10, 8))
+    axes = fig.subplots(3, 1, sharex=True)
     eul_e = np.degrees(quat_to_euler_zyx(res.q_est))[:, ::-1]
     eul_r = np.degrees(quat_to_euler_zyx(res.q_ref))[:, ::-1]
     for i, (a, k) in enumerate(zip(axes, names, strict=True)):
@@ -167,16 +166,15 @@ def score_plots(res: Any, out_dir: Path) -> list[Path]:
     fig.tight_layout()
     paths.append(out_dir / "attitude_time.png")
     fig.savefig(paths[-1], dpi=100)
-    plt.close(fig)
     return paths
 
 
 def tune_plot(df: Any, names: list[str], path: Path) -> Path:
     """Mean score (over runs and the other parameters) against each of ``names``
     (the most important first, at most two), one panel each."""
-    plt = _pyplot()
     names = names[:2] or []
-    fig, axes = plt.subplots(1, max(1, len(names)), figsize=(5.5 * max(1, len(names)), 4), squeeze=False)
+    fig = _figure((5.5 * max(1, len(names)), 4))
+    axes = fig.subplots(1, max(1, len(names)), squeeze=False)
     for a, n in zip(axes[0], names, strict=False):
         g = df.groupby(n)["score"]
         x = np.asarray(g.mean().index, dtype=float)
@@ -193,5 +191,4 @@ def tune_plot(df: Any, names: list[str], path: Path) -> Path:
     fig.suptitle("tuning: score against the most important parameters")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
-    plt.close(fig)
     return path

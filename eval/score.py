@@ -1,6 +1,9 @@
 """Score one attitude table of a run against another (``ahrsref score``).
 
-`score` returns a typed `ScoreResult`; `ahrsref.eval.report` renders it.
+`score_tracks` scores two attitude trajectories given as arrays (`Track`:
+t, q[, sigma]) with the run's imu, speed aiding and scored mask; `score` is
+the same for two attitude tables of the run. Both return a typed
+`ScoreResult`; `ahrsref.eval.report` renders it.
 The estimate's samples are the scoring grid: the reference is slerped to
 them (after alignment); samples where either is missing (NaN, outside the
 reference, a gap in it) or outside the run's ``scored`` mask are left out.
@@ -98,16 +101,38 @@ def _scored_mask(run: Run, t: np.ndarray) -> np.ndarray:
     return sc[np.clip(nearest, 0, ts.size - 1)]
 
 
-def _attitude(run: Run, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+@dataclass(frozen=True)
+class Track:
+    """An attitude trajectory to score: the arrays of an attitude table.
+
+    Attributes:
+        name: what it is called in the outputs (``ekf``, ``smoothed``, ...).
+        t_s: (N,) time stamps [s], increasing.
+        q_nb_wxyz: (N, 4) body -> NED quaternions, scalar first (NaN rows: missing).
+        sigma_rpy_rad: (N, 3) 1-sigma of roll, pitch, yaw [rad], or None.
+    """
+
+    name: str
+    t_s: np.ndarray
+    q_nb_wxyz: np.ndarray
+    sigma_rpy_rad: np.ndarray | None = None
+
+    @classmethod
+    def from_table(cls, name: str, df: Any) -> Track:
+        """The arrays of an attitude table (t, qw, qx, qy, qz [, sigma_roll, sigma_pitch, sigma_yaw])."""
+        q = df[["qw", "qx", "qy", "qz"]].to_numpy(dtype=np.float64)
+        sig = None
+        if {"sigma_roll", "sigma_pitch", "sigma_yaw"} <= set(df.columns):
+            sig = df[["sigma_roll", "sigma_pitch", "sigma_yaw"]].to_numpy(dtype=np.float64)
+        return cls(name, df["t"].to_numpy(dtype=np.float64), q, sig)
+
+
+def track(run: Run, name: str) -> Track:
+    """The attitude table ``name`` of ``run`` as a `Track`."""
     if name not in run.attitude:
         have = ", ".join(sorted(run.attitude)) or "none"
         raise InputError(f"{run.name}: no attitude table {name!r} (the run has: {have})")
-    df = run.attitude[name]
-    q = df[["qw", "qx", "qy", "qz"]].to_numpy(dtype=np.float64)
-    sig = None
-    if {"sigma_roll", "sigma_pitch", "sigma_yaw"} <= set(df.columns):
-        sig = np.degrees(df[["sigma_roll", "sigma_pitch", "sigma_yaw"]].to_numpy(dtype=np.float64))
-    return df["t"].to_numpy(dtype=np.float64), q, sig
+    return Track.from_table(name, run.attitude[name])
 
 
 def _imu_rest(run: Run, t: np.ndarray) -> np.ndarray:
@@ -126,26 +151,31 @@ def _imu_rest(run: Run, t: np.ndarray) -> np.ndarray:
 
 def score(run: Run, estimate: str, reference: str, align: set[str] | None = None,
           roll_pitch_limit_deg: float = 1.0, heading_limit_deg: float = 3.0) -> ScoreResult:
-    """Score ``estimate`` against ``reference`` (attitude table names of ``run``)."""
-    what = set(align or ())
-    bad = what - {"time", "mount", "heading"}
-    if bad:
-        raise InputError(f"--align {','.join(sorted(bad))}: expected any of time, mount, heading")
-    t_e, q_e, _ = _attitude(run, estimate)
-    t_r, q_r, sig_r = _attitude(run, reference)
+    """Score ``estimate`` against ``reference`` (attitude table names of ``run``): `score_tracks`."""
+    return score_tracks(run, track(run, estimate), track(run, reference), align, roll_pitch_limit_deg,
+                        heading_limit_deg)
+
+
+def _check_tracks(run: Run, est: Track, ref: Track) -> tuple[np.ndarray, np.ndarray]:
+    """Overlap in time and at least two valid samples each; returns the valid rows (estimate, reference)."""
+    t_e, t_r = est.t_s, ref.t_s
     if t_e[-1] < t_r[0] or t_r[-1] < t_e[0]:
-        raise InputError(f"{run.name}: {estimate} ({t_e[0]:.2f}-{t_e[-1]:.2f} s) and {reference} "
+        raise InputError(f"{run.name}: {est.name} ({t_e[0]:.2f}-{t_e[-1]:.2f} s) and {ref.name} "
                          f"({t_r[0]:.2f}-{t_r[-1]:.2f} s) do not overlap in time")
     # the reference may have NaN rows (lost tracking): drop them, but not across a gap
-    ok_r = np.isfinite(q_r).all(axis=1)
-    ok_e = np.isfinite(q_e).all(axis=1)
+    ok_r = np.isfinite(ref.q_nb_wxyz).all(axis=1)
+    ok_e = np.isfinite(est.q_nb_wxyz).all(axis=1)
     if ok_r.sum() < 2 or ok_e.sum() < 2:
-        which, n_ok = (reference, int(ok_r.sum())) if ok_r.sum() < 2 else (estimate, int(ok_e.sum()))
+        which, n_ok = (ref.name, int(ok_r.sum())) if ok_r.sum() < 2 else (est.name, int(ok_e.sum()))
         raise InputError(f"{run.name}: attitude/{which} has {n_ok} valid sample(s), scoring needs at least 2")
-    scored = _scored_mask(run, t_e)
-    fit = ok_e & scored  # the alignment is fitted where the score is taken
-    alignment = al.align(t_e[fit], q_e[fit], t_r[ok_r], q_r[ok_r], what) if what else al.Alignment()
-    q_ref = al.apply(alignment, t_e, t_r[ok_r], q_r[ok_r])
+    return ok_e, ok_r
+
+
+def _reference_at(alignment: al.Alignment, t_e: np.ndarray, ref: Track,
+                  ok_r: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    """The aligned reference slerped to ``t_e`` (NaN across its gaps) and its sigma [deg] there."""
+    t_r = ref.t_s
+    q_ref = al.apply(alignment, t_e, t_r[ok_r], ref.q_nb_wxyz[ok_r])
     # no slerp across a reference gap (NaN rows or a time gap over 2 x its median step)
     dt_r = float(np.median(np.diff(t_r)))
     good_t = t_r[ok_r]
@@ -155,20 +185,39 @@ def score(run: Run, estimate: str, reference: str, align: set[str] | None = None
     gap = ((good_t[j] - good_t[j - 1]) > 2.0 * dt_r + 1e-9) & ~on_sample
     q_ref[gap] = np.nan
     sigma = None
-    if sig_r is not None:
-        sigma = np.column_stack([np.interp(t_e - alignment.time_offset_s, t_r, sig_r[:, i]) for i in range(3)])
+    if ref.sigma_rpy_rad is not None:
+        sig_deg = np.degrees(ref.sigma_rpy_rad)
+        sigma = np.column_stack([np.interp(tq, t_r, sig_deg[:, i]) for i in range(3)])
+    return q_ref, sigma
+
+
+def score_tracks(run: Run, estimate: Track, reference: Track, align: set[str] | None = None,
+                 roll_pitch_limit_deg: float = 1.0, heading_limit_deg: float = 3.0) -> ScoreResult:
+    """Score ``estimate`` against ``reference``; ``run`` gives the rest detector's data (imu, speed
+    aiding) and the ``scored`` mask (its attitude tables are not read)."""
+    what = set(align or ())
+    bad = what - {"time", "mount", "heading"}
+    if bad:
+        raise InputError(f"--align {','.join(sorted(bad))}: expected any of time, mount, heading")
+    ok_e, ok_r = _check_tracks(run, estimate, reference)
+    t_e, q_e = estimate.t_s, estimate.q_nb_wxyz
+    t_r, q_r = reference.t_s, reference.q_nb_wxyz
+    scored = _scored_mask(run, t_e)
+    fit = ok_e & scored  # the alignment is fitted where the score is taken
+    alignment = al.align(t_e[fit], q_e[fit], t_r[ok_r], q_r[ok_r], what) if what else al.Alignment()
+    q_ref, sigma = _reference_at(alignment, t_e, reference, ok_r)
     err = errors_deg(q_e, q_ref)
     valid = ok_e & np.isfinite(q_ref).all(axis=1)
     mask = valid & scored
     if mask.sum() == 0:
-        raise InputError(f"{run.name}: no sample where both {estimate} and {reference} are valid "
+        raise InputError(f"{run.name}: no sample where both {estimate.name} and {reference.name} are valid "
                          "(and scored)")
     if (~valid).any():
-        warnings.warn(f"{run.name}: {int((~valid).sum())} of {t_e.size} {estimate} samples not scored: "
-                      f"{int((~ok_e).sum())} invalid in {estimate}, the rest outside {reference} or in its gaps",
-                      AhrsrefWarning, stacklevel=2)
-    res = ScoreResult(run_name=run.name, estimate=estimate, reference=reference, t_s=t_e, errors_deg=err,
-                      mask=mask, alignment=alignment, stats=all_stats(err, mask),
+        warnings.warn(f"{run.name}: {int((~valid).sum())} of {t_e.size} {estimate.name} samples not scored: "
+                      f"{int((~ok_e).sum())} invalid in {estimate.name}, the rest outside {reference.name} or in "
+                      "its gaps", AhrsrefWarning, stacklevel=3)
+    res = ScoreResult(run_name=run.name, estimate=estimate.name, reference=reference.name, t_s=t_e,
+                      errors_deg=err, mask=mask, alignment=alignment, stats=all_stats(err, mask),
                       roll_pitch_limit_deg=float(roll_pitch_limit_deg), heading_limit_deg=float(heading_limit_deg),
                       q_est=q_e, q_ref=q_ref, ref_sigma_deg=sigma)
     seg = segments(t_e, q_ref, _imu_rest(run, t_e))

@@ -16,6 +16,7 @@ from ahrsref.datasets.run import write_run
 from ahrsref.datasets.simulate import SensorModel, simulate
 from ahrsref.errors import InputError
 from ahrsref.geometry import G0_M_S2, quat_to_euler_zyx, wrap_angle_deg
+from ahrsref.pipelines import calibrate_with_check
 from ahrsref.smoother import SmootherParams, smooth_attitude
 
 MG = 1e-3 * G0_M_S2
@@ -78,7 +79,7 @@ def test_vehicle_like_coverage_is_poor_and_z_is_not_trusted(profile: str):
 def test_six_position_accelerometer_and_gyro_bias():
     sensor = SensorModel(accel_scale_error=(0.003, -0.002, 0.004))
     sim = simulate("sixpos", seed=7, sensor=sensor)
-    res = calibrate(sim.run, residual_check=False)
+    res = calibrate(sim.run)
     acc = res.accel
     assert acc.estimable and acc.positions == 6
     true_b = np.asarray(sim.run.meta["simulation"]["accel_bias_m_s2"])
@@ -94,7 +95,7 @@ def test_six_position_accelerometer_and_gyro_bias():
 
 
 def test_accelerometer_not_estimable_says_why():
-    res = calibrate(simulate("fms", seed=1).run, residual_check=False)
+    res = calibrate(simulate("fms", seed=1).run)
     assert not res.accel.estimable and "six-position" in res.accel.reason
     assert res.to_json()["accel"] == {"estimable": False, "reason": res.accel.reason,
                                       "positions": res.accel.positions}
@@ -109,7 +110,7 @@ def test_wmm_comparison():
     run = simulate("tumble", seed=8, sensor=sensor).run
     run.meta["location"] = {"lat_deg": 52.5, "lon_deg": 13.4, "alt_m": 0.0}
     run.meta["date"] = "2026-12-13"
-    res = calibrate(run, residual_check=False)
+    res = calibrate(run)
     assert res.wmm is not None and res.wmm["model"].startswith("WMM")
     soft = np.asarray(run.meta["simulation"]["soft_iron"])
     # the fit's field is the true one up to det(S) = 1
@@ -118,7 +119,7 @@ def test_wmm_comparison():
 
 
 def test_smoother_residual_beside_the_fit():
-    res = calibrate(simulate("tumble", seed=9).run)
+    res = calibrate_with_check(simulate("tumble", seed=9).run)
     assert np.isfinite(res.smoother_residual_ut).all()
     assert np.abs(res.smoother_residual_ut).max() < 0.5  # the fit leaves almost nothing
     assert "smoother_residual_hard_iron_uT" in res.to_json()["mag"]

@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from ahrsref.cli import main
 from ahrsref.datasets.run import read_run
@@ -16,6 +17,7 @@ from ahrsref.datasets.tum import read_tum
 EXE = str(Path(sys.executable).with_name("ahrsref"))
 
 
+@pytest.mark.slow
 def test_demo_from_another_directory(tmp_path: Path):
     elsewhere = tmp_path / "cwd"
     elsewhere.mkdir()

@@ -29,14 +29,14 @@ def _err(run, q: np.ndarray) -> np.ndarray:
 
 @pytest.mark.parametrize(("profile", "condition"), [("static", "I"), ("kinematic", "I"), ("fms", "I"), ("fms", "II")])
 def test_ekf_meets_the_seed_spec(profile: str, condition: str):
-    run = simulate(profile, seed=5, condition=condition, sample_ekf=False).run
+    run = simulate(profile, seed=5, condition=condition).run
     e = _err(run, replay(run, calibration=_cal(run)).q_nb_wxyz)[run.t_s > 30.0]
     mx = np.abs(e).max(axis=0)
     assert mx[0] < 1.0 and mx[1] < 1.0 and mx[2] < 3.0, mx
 
 
 def test_static_bias_converges():
-    sim = simulate("static", seed=6, sample_ekf=False)
+    sim = simulate("static", seed=6)
     res = replay(sim.run, calibration=_cal(sim.run))
     truth = sim.gyro_bias_rad_s + sim.earth_rate_b_rad_s
     err_deg_h = np.degrees(np.abs(res.gyro_bias_rad_s[-1000:] - truth[-1000:]).mean(axis=0)) * 3600
@@ -44,7 +44,7 @@ def test_static_bias_converges():
 
 
 def test_gslave_keeps_tilt_in_turns_without_a_speed():
-    run = simulate("fms", seed=21, sample_ekf=False).run
+    run = simulate("fms", seed=21).run
     qt = run.attitude["truth"][["qw", "qx", "qy", "qz"]].to_numpy()
     turn = np.abs(np.degrees(body_rates(run.t_s, qt)[:, 2])) > 1.0
     roll = {}
@@ -88,7 +88,7 @@ def test_replay_refuses_the_run_s_own_tables_and_unphysical_sigmas(tmp_path: Pat
 def test_late_magnetometer_heading_recovers():
     """A field that starts at 100 s: the filter starts level with an open heading and
     locks on when the field comes (it used to start from a field extrapolated back)."""
-    run = simulate("fms", seed=1, sample_ekf=False).run
+    run = simulate("fms", seed=1).run
     run.mag = run.mag[run.mag["t"] >= 100.0].reset_index(drop=True)
     with pytest.warns(Warning, match="covers"):
         res = replay(run, calibration=_cal(run))

@@ -14,13 +14,13 @@ import pytest
 
 from ahrsref.cli import main
 from ahrsref.datasets.run import Run, read_run, write_attitude, write_run
-from ahrsref.datasets.simulate import simulate
 from ahrsref.errors import AhrsrefWarning, InputError
+from ahrsref.pipelines import simulate_run
 
 
 @pytest.fixture(scope="module")
 def small_run() -> Run:
-    return simulate("fms", seed=7, duration_s=20.0).run
+    return simulate_run("fms", seed=7, duration_s=20.0).run
 
 
 @pytest.fixture

@@ -20,6 +20,7 @@ from ahrsref.errors import AhrsrefWarning
 from ahrsref.eval.align import Alignment
 from ahrsref.eval.score import score
 from ahrsref.geometry import quat_from_euler_zyx, quat_from_rotvec, quat_interp, quat_multiply
+from ahrsref.pipelines import simulate_run
 
 TAU_S, MOUNT_DEG, HEADING_DEG = 0.137, (1.5, -0.8, 2.0), 4.0
 
@@ -112,7 +113,7 @@ def test_outputs_recording_and_evo_zip(tmp_path: Path):
 
     from ahrsref.eval.report import write_outputs
 
-    run = simulate("fms", seed=4, duration_s=60.0).run
+    run = simulate_run("fms", seed=4, duration_s=60.0).run
     res = score(run, "ekf", "truth")
     files = {p.name for p in write_outputs(res, tmp_path / "out")}
     assert {"metrics.json", "details.json", "report.md", "report.html", "recording.rrd", "ekf_vs_truth.zip",
@@ -149,7 +150,7 @@ def test_outputs_recording_and_evo_zip(tmp_path: Path):
 
 def test_score_command_single_and_several_runs(tmp_path: Path, capsys):
     for seed in (1, 2):
-        write_run(simulate("fms", seed=seed, duration_s=40.0).run, tmp_path / f"r{seed}")
+        write_run(simulate_run("fms", seed=seed, duration_s=40.0).run, tmp_path / f"r{seed}")
     assert main(["--quiet", "score", str(tmp_path / "r1"), "--estimate", "ekf", "--reference", "truth",
                  "--align", "heading", "--out", str(tmp_path / "one")]) == 0
     out = capsys.readouterr().out
@@ -171,7 +172,7 @@ def test_score_command_single_and_several_runs(tmp_path: Path, capsys):
     (["--estimate", "ekf", "--reference", "truth", "--spec", "yaw=3"], "unknown limit 'yaw'"),
 ])
 def test_score_bad_input_exit_2(tmp_path: Path, capsys, extra: list[str], match: str):
-    write_run(simulate("fms", seed=1, duration_s=10.0).run, tmp_path / "r")
+    write_run(simulate_run("fms", seed=1, duration_s=10.0).run, tmp_path / "r")
     assert main(["--quiet", "score", str(tmp_path / "r"), *extra, "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and match in err, err
@@ -195,7 +196,7 @@ def test_short_constant_and_bad_cases(tmp_path: Path, capsys):
     write_outputs(res, tmp_path / "o")  # the constant error's histogram draws
     r2 = score(run, "truth", "still", {"time"})
     assert r2.alignment.time_offset_s == 0.0 and any("time offset not estimated" in n for n in r2.alignment.notes)
-    write_run(simulate("fms", seed=1, duration_s=10.0).run, tmp_path / "r")
+    write_run(simulate_run("fms", seed=1, duration_s=10.0).run, tmp_path / "r")
     assert main(["--quiet", "score", str(tmp_path / "r"), "--estimate", "ekf", "--reference", "truth",
                  "--spec", "roll_pitch=inf", "--out", str(tmp_path / "x")]) == 2
     assert main(["--quiet", "score", str(tmp_path / "r"), "--estimate", "ekf", "--reference", "truth",

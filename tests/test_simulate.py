@@ -21,6 +21,7 @@ from ahrsref.geometry import (
     quat_to_matrix,
     quat_to_rotvec,
 )
+from ahrsref.pipelines import simulate_run
 
 
 def quats(df) -> np.ndarray:
@@ -28,9 +29,9 @@ def quats(df) -> np.ndarray:
 
 
 def test_deterministic_for_a_seed():
-    a = simulate("fms", seed=4, duration_s=20).run
-    b = simulate("fms", seed=4, duration_s=20).run
-    c = simulate("fms", seed=5, duration_s=20).run
+    a = simulate_run("fms", seed=4, duration_s=20).run
+    b = simulate_run("fms", seed=4, duration_s=20).run
+    c = simulate_run("fms", seed=5, duration_s=20).run
     assert a.imu.equals(b.imu) and a.mag.equals(b.mag) and a.attitude["ekf"].equals(b.attitude["ekf"])
     assert not a.imu.equals(c.imu)
 

@@ -10,13 +10,13 @@ import pytest
 
 from ahrsref.cli import main
 from ahrsref.datasets.run import read_run
-from ahrsref.datasets.simulate import simulate
 from ahrsref.geometry import (
     attitude_frd_to_flu,
     attitude_ned_to_enu,
     frd_to_flu,
     quat_to_euler_zyx,
 )
+from ahrsref.pipelines import simulate_run
 
 MAP = """
 [time]
@@ -56,7 +56,7 @@ name = "odd units"
 
 @pytest.fixture(scope="module")
 def original():
-    return simulate("kinematic", seed=11, duration_s=30.0).run
+    return simulate_run("kinematic", seed=11, duration_s=30.0).run
 
 
 def odd_table(run) -> pd.DataFrame:

@@ -19,7 +19,7 @@ from ahrsref.cli import main
 from ahrsref.datasets.run import write_run
 from ahrsref.datasets.simulate import SensorModel, simulate
 from ahrsref.errors import InputError
-from ahrsref.filters.tune import load_grid
+from ahrsref.pipelines.tune import load_grid
 
 EXE = str(Path(sys.executable).with_name("ahrsref"))
 
@@ -62,6 +62,7 @@ def test_grid_file(tmp_path: Path):
             load_grid(_grid(tmp_path, bad))
 
 
+@pytest.mark.slow
 def test_sweep_finds_the_declination(tmp_path: Path, capsys):
     """The synthetic case makes declination 7 deg best: the sweep finds 7.5 (grid step 2.5)."""
     runs = _runs(tmp_path)
@@ -106,6 +107,7 @@ def _lines(path: Path) -> int:
     return len(path.read_text().splitlines()) if path.is_file() else 0
 
 
+@pytest.mark.slow
 def test_real_scheduler_and_worker_lost_mid_sweep(tmp_path: Path):
     """A sweep through --scheduler on a real scheduler and worker; the worker is
     killed mid-sweep, a new one joins, and every task ends with exactly one row."""
@@ -144,6 +146,7 @@ def test_real_scheduler_and_worker_lost_mid_sweep(tmp_path: Path):
             _stop(p)
 
 
+@pytest.mark.slow
 def test_resume_skips_finished_tasks(tmp_path: Path, capsys):
     runs = _runs(tmp_path, n=1)
     grid = _grid(tmp_path, 'reference = "truth"\n[grid]\ndeclination_deg = [0.0, 5.0, 7.5, 10.0]\n')
@@ -163,6 +166,7 @@ def test_resume_skips_finished_tasks(tmp_path: Path, capsys):
     pd.testing.assert_frame_equal(full.drop(columns=["seconds"]), again.drop(columns=["seconds"]))
 
 
+@pytest.mark.slow
 def test_failures_are_rows_and_bad_sweeps_refused(tmp_path: Path, capsys):
     """Fixes from review: a point that fails is a row (score inf), not the end of
     the sweep; a run given twice, another sweep's results, a dead scheduler and
@@ -195,7 +199,7 @@ def test_failures_are_rows_and_bad_sweeps_refused(tmp_path: Path, capsys):
 
 
 def test_a_diverging_point_scores_inf(tmp_path: Path):
-    from ahrsref.filters.tune import build_tasks, load_grid, run_task
+    from ahrsref.pipelines.tune import build_tasks, load_grid, run_task
 
     runs = _runs(tmp_path, n=1)
     grid = load_grid(_grid(tmp_path, 'reference = "truth"\n[grid]\nsigma_accel_rad = [10.0]\n'

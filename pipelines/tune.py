@@ -2,8 +2,8 @@
 
 A task is one (run, parameter point): replay the EKF with those parameters
 (`ahrsref.filters.ekf.replay`, with the run's calibration.json when it has
-one) and score it against the run's ``reference`` table
-(`ahrsref.eval.score.score`). Tasks are pure: the same task gives the same
+one) and score its arrays against the run's ``reference`` table
+(`ahrsref.eval.score.score_tracks`; nothing is added to the run). Tasks are pure: the same task gives the same
 row, so a task lost with a worker is simply run again, and a finished task is
 never run twice on ``--resume``.
 
@@ -30,6 +30,11 @@ Objective (the ``score`` column, lower is better): ``spec`` is the worst of
 roll RMS / roll-pitch limit, pitch RMS / roll-pitch limit and heading RMS /
 heading limit, so a score under 1 meets the spec on RMS; ``total_rms`` is
 the RMS of the total attitude error in degrees.
+
+`tune` (= `prepare_tune` + `run_tune`) is the whole ``ahrsref tune``: checks
+before any work is sent out, the sweep, and the final files (results.parquet,
+results.csv, summary.json, score_vs_params.png, report.md), all moved in
+together once built.
 """
 
 from __future__ import annotations
@@ -49,6 +54,7 @@ import numpy as np
 from ahrsref.config import read_toml
 from ahrsref.errors import InputError
 from ahrsref.filters.ekf import EkfParams, check_params
+from ahrsref.pipelines.inputs import json_safe, run_calibration
 
 OBJECTIVES = ("spec", "total_rms")
 #: Most points one grid or random search may have, and most tasks (points x runs) a sweep takes.
@@ -78,6 +84,75 @@ class Grid:
         return hashlib.sha1(blob.encode()).hexdigest()
 
 
+def _grid_points(src: Path, spec: dict[str, Any], fixed: dict[str, Any]) -> tuple[list[dict[str, Any]], list[str]]:
+    """The cartesian product of ``[grid]`` (with ``[fixed]``) and the swept names."""
+    points: list[dict[str, Any]] = []
+    grid = spec["grid"]
+    if not isinstance(grid, dict) or not grid:
+        raise InputError(f"{src}: [grid] must list values for at least one parameter")
+    names = list(grid)
+    for name in names:
+        if not isinstance(grid[name], list) or not grid[name]:
+            raise InputError(f"{src}: grid.{name} = {grid[name]!r}, expected a non-empty list of values")
+    n_points = math.prod(len(grid[n]) for n in names)
+    if n_points > MAX_POINTS:
+        raise InputError(f"{src}: the grid has {n_points} points, at most {MAX_POINTS} are taken")
+    _no_overlap(src, fixed, names)
+    for combo in itertools.product(*(grid[n] for n in names)):
+        points.append({**fixed, **dict(zip(names, combo, strict=True))})
+    seen = {json.dumps(p_, sort_keys=True) for p_ in points}
+    if len(seen) != len(points):
+        raise InputError(f"{src}: the grid repeats a value (two points would be the same)")
+    return points, names
+
+
+def _random_points(src: Path, spec: dict[str, Any],
+                   fixed: dict[str, Any]) -> tuple[list[dict[str, Any]], list[str]]:
+    """``[random]``: points drawn uniformly (or log-uniformly) in ``[random.ranges]``, with ``[fixed]``."""
+    points: list[dict[str, Any]] = []
+    rnd = spec["random"]
+    if not isinstance(rnd, dict):
+        raise InputError(f"{src}: [random] must be a table with points, seed and [random.ranges]")
+    extra = set(rnd) - {"points", "seed", "ranges"}
+    if extra:
+        raise InputError(f"{src}: unknown key random.{sorted(extra)[0]} (expected points, seed, ranges)")
+    n_pts, seed, ranges = rnd.get("points"), rnd.get("seed", 0), rnd.get("ranges")
+    if not isinstance(n_pts, int) or isinstance(n_pts, bool) or not 1 <= n_pts <= MAX_POINTS:
+        raise InputError(f"{src}: random.points = {n_pts!r}, expected a whole number from 1 to {MAX_POINTS}")
+    if not isinstance(seed, int) or isinstance(seed, bool):
+        raise InputError(f"{src}: random.seed = {seed!r}, expected a whole number")
+    if not isinstance(ranges, dict) or not ranges:
+        raise InputError(f"{src}: [random.ranges] must give [low, high] for at least one parameter")
+    defaults = EkfParams()
+    for name in ranges:
+        d = getattr(defaults, name, None)
+        if d is None:
+            check_params({name: 1.0}, str(src))  # names the unknown parameter
+        if isinstance(d, bool | int):
+            raise InputError(f"{src}: random.ranges.{name}: a whole-number or true/false parameter cannot be "
+                             "drawn at random (put it in [grid] or [fixed])")
+    _no_overlap(src, fixed, list(ranges))
+    rng = np.random.default_rng(seed)
+    names = list(ranges)
+    draws: dict[str, np.ndarray] = {}
+    for name, rg in ranges.items():
+        log = isinstance(rg, dict) and list(rg) == ["log"]
+        lo_hi = rg["log"] if log else rg
+        if not (isinstance(lo_hi, list) and len(lo_hi) == 2
+                and all(isinstance(v, int | float) and not isinstance(v, bool) for v in lo_hi)
+                and lo_hi[0] < lo_hi[1] and (not log or lo_hi[0] > 0)):
+            raise InputError(f"{src}: random.ranges.{name} = {rg!r}, expected [low, high] with low < high "
+                             "(or {log = [low, high]} with 0 < low)")
+        lo, hi = float(lo_hi[0]), float(lo_hi[1])
+        for end in (lo, hi):  # both ends within the parameter's physical range
+            check_params({name: end}, f"{src}: random.ranges.{name}")
+        u = rng.uniform(0.0, 1.0, n_pts)
+        draws[name] = np.exp(np.log(lo) + u * (np.log(hi) - np.log(lo))) if log else lo + u * (hi - lo)
+    for i in range(n_pts):
+        points.append({**fixed, **{n: float(draws[n][i]) for n in names}})
+    return points, names
+
+
 def load_grid(path: str | os.PathLike[str]) -> Grid:
     """Read and check a grid file (see the module docs)."""
     src = Path(path)
@@ -97,65 +172,7 @@ def load_grid(path: str | os.PathLike[str]) -> Grid:
         raise InputError(f"{src}: [fixed] must be a table of parameter = value")
     if ("grid" in spec) == ("random" in spec):
         raise InputError(f"{src}: give exactly one of [grid] or [random]")
-    points: list[dict[str, Any]] = []
-    if "grid" in spec:
-        grid = spec["grid"]
-        if not isinstance(grid, dict) or not grid:
-            raise InputError(f"{src}: [grid] must list values for at least one parameter")
-        names = list(grid)
-        for name in names:
-            if not isinstance(grid[name], list) or not grid[name]:
-                raise InputError(f"{src}: grid.{name} = {grid[name]!r}, expected a non-empty list of values")
-        n_points = math.prod(len(grid[n]) for n in names)
-        if n_points > MAX_POINTS:
-            raise InputError(f"{src}: the grid has {n_points} points, at most {MAX_POINTS} are taken")
-        _no_overlap(src, fixed, names)
-        for combo in itertools.product(*(grid[n] for n in names)):
-            points.append({**fixed, **dict(zip(names, combo, strict=True))})
-        seen = {json.dumps(p_, sort_keys=True) for p_ in points}
-        if len(seen) != len(points):
-            raise InputError(f"{src}: the grid repeats a value (two points would be the same)")
-    else:
-        rnd = spec["random"]
-        if not isinstance(rnd, dict):
-            raise InputError(f"{src}: [random] must be a table with points, seed and [random.ranges]")
-        extra = set(rnd) - {"points", "seed", "ranges"}
-        if extra:
-            raise InputError(f"{src}: unknown key random.{sorted(extra)[0]} (expected points, seed, ranges)")
-        n_pts, seed, ranges = rnd.get("points"), rnd.get("seed", 0), rnd.get("ranges")
-        if not isinstance(n_pts, int) or isinstance(n_pts, bool) or not 1 <= n_pts <= MAX_POINTS:
-            raise InputError(f"{src}: random.points = {n_pts!r}, expected a whole number from 1 to {MAX_POINTS}")
-        if not isinstance(seed, int) or isinstance(seed, bool):
-            raise InputError(f"{src}: random.seed = {seed!r}, expected a whole number")
-        if not isinstance(ranges, dict) or not ranges:
-            raise InputError(f"{src}: [random.ranges] must give [low, high] for at least one parameter")
-        defaults = EkfParams()
-        for name in ranges:
-            d = getattr(defaults, name, None)
-            if d is None:
-                check_params({name: 1.0}, str(src))  # names the unknown parameter
-            if isinstance(d, bool | int):
-                raise InputError(f"{src}: random.ranges.{name}: a whole-number or true/false parameter cannot be "
-                                 "drawn at random (put it in [grid] or [fixed])")
-        _no_overlap(src, fixed, list(ranges))
-        rng = np.random.default_rng(seed)
-        names = list(ranges)
-        draws: dict[str, np.ndarray] = {}
-        for name, rg in ranges.items():
-            log = isinstance(rg, dict) and list(rg) == ["log"]
-            lo_hi = rg["log"] if log else rg
-            if not (isinstance(lo_hi, list) and len(lo_hi) == 2
-                    and all(isinstance(v, int | float) and not isinstance(v, bool) for v in lo_hi)
-                    and lo_hi[0] < lo_hi[1] and (not log or lo_hi[0] > 0)):
-                raise InputError(f"{src}: random.ranges.{name} = {rg!r}, expected [low, high] with low < high "
-                                 "(or {log = [low, high]} with 0 < low)")
-            lo, hi = float(lo_hi[0]), float(lo_hi[1])
-            for end in (lo, hi):  # both ends within the parameter's physical range
-                check_params({name: end}, f"{src}: random.ranges.{name}")
-            u = rng.uniform(0.0, 1.0, n_pts)
-            draws[name] = np.exp(np.log(lo) + u * (np.log(hi) - np.log(lo))) if log else lo + u * (hi - lo)
-        for i in range(n_pts):
-            points.append({**fixed, **{n: float(draws[n][i]) for n in names}})
+    points, names = _grid_points(src, spec, fixed) if "grid" in spec else _random_points(src, spec, fixed)
     for pt in points:
         check_params(pt, str(src))  # every point is a valid EkfParams
     return Grid(points=points, names=names, reference=reference, objective=objective)
@@ -182,10 +199,9 @@ def run_task(task: dict[str, Any]) -> dict[str, Any]:
     """Replay and score one (run, point): the row of the results table."""
     import warnings
 
-    from ahrsref.calibration.model import load_calibration
     from ahrsref.datasets.run import read_run
     from ahrsref.errors import AhrsrefError, AhrsrefWarning
-    from ahrsref.eval.score import score
+    from ahrsref.eval.score import Track, score_tracks, track
     from ahrsref.filters.ekf import replay
 
     t0 = time.perf_counter()
@@ -197,11 +213,9 @@ def run_task(task: dict[str, Any]) -> dict[str, Any]:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", AhrsrefWarning)  # the parent checked the runs already
             run = read_run(run_dir)
-            cal_path = run_dir / "calibration.json"
-            cal = load_calibration(cal_path) if cal_path.is_file() else None
+            cal, _ = run_calibration(run_dir)
             res = replay(run, check_params(task["params"], "grid"), cal)
-            run.attitude["_tune"] = res.table()
-            sc = score(run, "_tune", task["reference"])
+            sc = score_tracks(run, Track.from_table("replay", res.table()), track(run, task["reference"]))
     except AhrsrefError as exc:  # a point where the filter fails is a result, not the end of the sweep
         row.update({"samples": 0, "spec_pass": False, "score": math.inf, "error": str(exc),
                     "seconds": time.perf_counter() - t0})
@@ -307,7 +321,7 @@ def sweep(tasks: list[dict[str, Any]], out_dir: Path, scheduler: str | None = No
                 done[row["key"]] = row
                 if fh is None:
                     fh = log.open("a", encoding="utf-8")
-                fh.write(json.dumps(_json_safe(row)) + "\n")
+                fh.write(json.dumps(json_safe(row)) + "\n")
                 fh.flush()
                 os.fsync(fh.fileno())
                 if on_row is not None:
@@ -321,16 +335,6 @@ def sweep(tasks: list[dict[str, Any]], out_dir: Path, scheduler: str | None = No
             cluster.close()
     keys = [t["key"] for t in tasks]
     return [done[k] for k in keys if k in done], len(todo)
-
-
-def _json_safe(obj: Any) -> Any:
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, dict):
-        return {k: _json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, np.generic):
-        return obj.item()
-    return obj
 
 
 def summarise(rows: list[dict[str, Any]], names: list[str]) -> dict[str, Any]:
@@ -349,7 +353,7 @@ def summarise(rows: list[dict[str, Any]], names: list[str]) -> dict[str, Any]:
 
     def params_of(point: int) -> dict[str, Any]:
         r = df[df["point"] == point].iloc[0]
-        return {n: _json_safe(r[n]) for n in names if n in r}
+        return {n: json_safe(r[n]) for n in names if n in r}
 
     importance = {}
     for n in names:
@@ -363,3 +367,129 @@ def summarise(rows: list[dict[str, Any]], names: list[str]) -> dict[str, Any]:
                                 "worst_score": float(best_worst["max"]),
                                 "params": params_of(int(best_worst["point"]))},
             "importance": dict(sorted(importance.items(), key=lambda kv: -kv[1]))}
+
+
+# ---------------------------------------------------------------------------
+# the whole sweep: checks before any work is sent out, the sweep, the final files
+# ---------------------------------------------------------------------------
+
+
+@dataclass
+class TunePlan:
+    """A checked sweep, ready to run: its grid, reference, tasks and output folder."""
+
+    grid: Grid
+    reference: str
+    runs: list[str]
+    tasks: list[dict[str, Any]]
+    out: Path
+
+
+@dataclass
+class TuneResult:
+    """A finished sweep: one row per task (sorted by run and point), the summary and the files."""
+
+    plan: TunePlan
+    rows: Any  # pandas DataFrame
+    summary: dict[str, Any]
+    ran: int
+    files: list[Path]
+
+    @property
+    def failed(self) -> Any:
+        """The rows of tasks whose filter failed (score inf, ``error`` set)."""
+        df = self.rows
+        return df[df["error"].fillna("").astype(str) != ""] if "error" in df else df.iloc[:0]
+
+
+def _check_runs(runs: list[str], reference: str, out: Path) -> None:
+    """Every run, its calibration and its reference are checked before any work is sent out."""
+    from ahrsref.datasets.run import read_attitude, read_run
+
+    for a in (out, *out.parents):
+        if a.exists() and not a.is_dir():
+            raise InputError(f"--out {out}: {a} is a file, expected a folder")
+    o = out.resolve()
+    for r in runs:
+        rd = Path(r).resolve()
+        if o == rd or rd in o.parents:
+            raise InputError(f"--out {out}: inside the run folder {r} (expected a folder of its own)")
+        run = read_run(Path(r))
+        if run.mag is None:
+            raise InputError(f"{r}/mag.parquet: not found (the EKF needs a magnetometer for its heading)")
+        read_attitude(Path(r), reference)
+        run_calibration(r)
+
+
+def prepare_tune(runs: list[str | os.PathLike[str]], grid_path: str | os.PathLike[str],
+                 out: str | os.PathLike[str], reference: str | None = None) -> TunePlan:
+    """Read the grid, check every run (readable, with a field, the reference and a valid calibration),
+    build the tasks. ``reference``: the table to score against (default the grid's, else ``smoothed``)."""
+    grid = load_grid(grid_path)
+    ref = reference or grid.reference or "smoothed"
+    run_dirs = [str(r) for r in runs]
+    out_dir = Path(out)
+    _check_runs(run_dirs, ref, out_dir)
+    tasks = build_tasks(run_dirs, grid, ref)
+    return TunePlan(grid=grid, reference=ref, runs=run_dirs, tasks=tasks, out=out_dir)
+
+
+def tune_report_md(summary: dict[str, Any], reference: str, objective: str) -> str:
+    """The sweep's report.md."""
+    bm, bw = summary["best_mean"], summary["best_worst_case"]
+    lines = ["# ahrsref tune", "",
+             f"{summary['tasks']} tasks: {summary['points']} points x {summary['runs']} runs, against "
+             f"`{reference}`; objective `{objective}` (lower is better).", "",
+             f"- best mean score {bm['mean_score']:.4f} (worst run {bm['worst_score']:.4f}): {bm['params']}",
+             f"- best worst case {bw['worst_score']:.4f} (mean {bw['mean_score']:.4f}): {bw['params']}",
+             f"- parameter importance (std of the mean score over its values): {summary['importance']}", "",
+             "![score](score_vs_params.png)", "",
+             "Rows: `results.parquet` / `results.csv` (one per run and point: parameters, metrics, score)."]
+    return "\n".join(lines) + "\n"
+
+
+def write_tune_outputs(df: Any, summary: dict[str, Any], plan: TunePlan) -> list[Path]:
+    """results.parquet / .csv, summary.json, score_vs_params.png and report.md, built aside and moved
+    into the output folder together (each file replaced atomically)."""
+    from ahrsref.atomic import staged_files
+    from ahrsref.eval.plots import tune_plot
+
+    names = ("results.parquet", "results.csv", "summary.json", "score_vs_params.png", "report.md")
+    with staged_files(plan.out) as tmp:
+        df.to_parquet(tmp / names[0], index=False)
+        df.to_csv(tmp / names[1], index=False)
+        (tmp / names[2]).write_text(json.dumps(summary, indent=2, default=float) + "\n", encoding="utf-8")
+        tune_plot(df, list(summary["importance"]) or plan.grid.names, tmp / names[3])
+        (tmp / names[4]).write_text(tune_report_md(summary, plan.reference, plan.grid.objective), encoding="utf-8")
+    return [plan.out / n for n in names]
+
+
+def run_tune(plan: TunePlan, scheduler: str | None = None, workers: int | None = None,
+             resume: bool = False) -> TuneResult:
+    """Run a prepared sweep on Dask (`sweep`) and write its final files."""
+    import pandas as pd
+
+    from ahrsref.errors import AhrsrefError
+
+    if workers is not None and workers < 1:
+        raise InputError(f"--workers {workers}: expected at least 1")
+    tasks = plan.tasks
+    rows, ran = sweep(tasks, plan.out, scheduler=scheduler, resume=resume, workers=workers,
+                      fingerprint=plan.grid.fingerprint(plan.runs, plan.reference))
+    if len(rows) != len(tasks):
+        raise AhrsrefError(f"tune: {len(tasks) - len(rows)} of {len(tasks)} tasks gave no result")
+    df = pd.DataFrame(rows).sort_values(["run_dir", "point"]).reset_index(drop=True)
+    summary = summarise(rows, plan.grid.names)
+    summary.update({"reference": plan.reference, "objective": plan.grid.objective, "ran_now": ran,
+                    "resumed": len(tasks) - ran})
+    files = write_tune_outputs(df, summary, plan)
+    return TuneResult(plan=plan, rows=df, summary=summary, ran=ran, files=files)
+
+
+def tune(runs: list[str | os.PathLike[str]], grid_path: str | os.PathLike[str], out: str | os.PathLike[str],
+         reference: str | None = None, scheduler: str | None = None, workers: int | None = None,
+         resume: bool = False) -> TuneResult:
+    """`prepare_tune` then `run_tune`: the whole sweep."""
+    if workers is not None and workers < 1:
+        raise InputError(f"--workers {workers}: expected at least 1")
+    return run_tune(prepare_tune(runs, grid_path, out, reference), scheduler, workers, resume)
