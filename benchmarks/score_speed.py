@@ -14,9 +14,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from ahrsref.datasets.simulate import simulate
 from ahrsref.eval.report import write_outputs
 from ahrsref.eval.score import score
+from ahrsref.pipelines import simulate_run
 from ahrsref.progress import set_quiet
 
 
@@ -25,7 +25,7 @@ def main() -> None:
     ap.add_argument("--hours", type=float, default=1.0)
     hours = ap.parse_args().hours
     set_quiet(True)
-    run = simulate("mission", seed=1, duration_s=hours * 3600.0).run
+    run = simulate_run("mission", seed=1, duration_s=hours * 3600.0).run
     n = len(run.attitude["ekf"])
     print(f"{hours:g} h, {n} samples\n")
     print("| step | wall time |")
