@@ -1,15 +1,34 @@
-"""Shared fixtures: the BROAD data folder (skip when absent) and small simulated runs."""
+"""Shared fixtures: the BROAD data folder (skip when absent), simulated runs cached per
+session, and the truth helpers the smoother tests score against.
+
+`sim(profile, seed, duration_s)` simulates once per key (profile, seed, duration_s,
+condition, ekf) and hands every caller the same `Simulation`. A test that changes a run
+(its tables, meta, aiding) must ``copy.deepcopy`` it first: each cache hit checks the
+cached simulation against a fingerprint taken when it was made, and so does the end of
+the session: a test that changed it fails loudly.
+"""
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
+import numpy as np
+import pandas as pd
 import pytest
+
+from ahrsref.datasets.run import Run
+from ahrsref.datasets.simulate import Simulation, simulate
+from ahrsref.geometry import quat_to_euler_zyx, wrap_angle_deg
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("AHRSREF_SHARED", REPO.parent / "shared"))
 BROAD_DIR = SHARED / "data" / "broad"
+
+SimKey = tuple[str, int, float | None, str, bool]
 
 
 @pytest.fixture(scope="session")
@@ -19,8 +38,71 @@ def broad_dir() -> Path:
     return BROAD_DIR
 
 
-@pytest.fixture(scope="session")
-def fms_sim():
-    from ahrsref.datasets.simulate import simulate
+def fingerprint(s: Simulation) -> str:
+    """A digest of everything in a simulation a test could change."""
+    h = hashlib.sha256()
+    run = s.run
+    tables: list[tuple[str, pd.DataFrame | None]] = [("imu", run.imu), ("mag", run.mag), ("scored", run.scored)]
+    tables += [(f"attitude/{k}", v) for k, v in sorted(run.attitude.items())]
+    tables += [(f"aiding/{k}", v) for k, v in sorted(run.aiding.items())]
+    for name, df in tables:
+        h.update(name.encode())
+        if df is not None:
+            h.update(",".join(map(str, df.columns)).encode())
+            h.update(pd.util.hash_pandas_object(df, index=True).to_numpy().tobytes())
+    h.update(json.dumps(run.meta, sort_keys=True, default=str).encode())
+    for a in (s.omega_b_rad_s, s.earth_rate_b_rad_s, s.gyro_bias_rad_s, s.accel_bias_m_s2, s.f_b_m_s2, s.v_n_m_s):
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
 
-    return simulate("fms", seed=3)
+
+@pytest.fixture(scope="session")
+def sim() -> Iterator[Callable[..., Simulation]]:
+    """``sim(profile, seed, duration_s=None, condition="I", ekf=False) -> Simulation``, simulated
+    once per key. ``ekf=True`` also replays the EKF into ``run.attitude["ekf"]``. Read only:
+    ``copy.deepcopy`` the result before changing it."""
+    cache: dict[SimKey, tuple[Simulation, str]] = {}
+
+    def get(profile: str, seed: int, duration_s: float | None = None, condition: str = "I",
+            ekf: bool = False) -> Simulation:
+        key: SimKey = (profile, seed, duration_s, condition, ekf)
+        if key not in cache:
+            s = simulate(profile, seed=seed, duration_s=duration_s, condition=condition, sample_ekf=ekf)
+            cache[key] = (s, fingerprint(s))
+            return s
+        s, digest = cache[key]
+        assert fingerprint(s) == digest, f"a test changed the cached simulation {key}: deepcopy it before editing"
+        return s
+
+    yield get
+    changed = [key for key, (s, digest) in cache.items() if fingerprint(s) != digest]
+    assert not changed, f"tests changed the cached simulations {changed}: deepcopy them before editing"
+
+
+@pytest.fixture(scope="session")
+def fms_sim(sim):
+    return sim("fms", 3, ekf=True)
+
+
+def _true_calibration(run: Run) -> dict:
+    s = run.meta["simulation"]
+    return {"mag": {"hard_iron_uT": s["hard_iron_uT"], "soft_iron": s["soft_iron"]}}
+
+
+def _errors_deg(q_est: np.ndarray, run: Run) -> np.ndarray:
+    """(N, 3) roll, pitch, yaw error [deg] (Euler differences, wrapped)."""
+    q_true = run.attitude["truth"][["qw", "qx", "qy", "qz"]].to_numpy()
+    d = wrap_angle_deg(np.degrees(quat_to_euler_zyx(q_est) - quat_to_euler_zyx(q_true)))
+    return d[:, ::-1]
+
+
+@pytest.fixture(scope="session")
+def true_calibration() -> Callable[[Run], dict]:
+    """``true_calibration(run)``: the simulated magnetometer calibration (hard and soft iron)."""
+    return _true_calibration
+
+
+@pytest.fixture(scope="session")
+def errors_deg() -> Callable[[np.ndarray, Run], np.ndarray]:
+    """``errors_deg(q_est, run)``: (N, 3) roll, pitch, yaw error [deg] against the run's truth."""
+    return _errors_deg

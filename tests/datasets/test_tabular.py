@@ -10,7 +10,6 @@ import pytest
 
 from ahrsref.cli import main
 from ahrsref.datasets.run import read_run
-from ahrsref.datasets.simulate import simulate
 from ahrsref.geometry import (
     attitude_frd_to_flu,
     attitude_ned_to_enu,
@@ -55,8 +54,9 @@ name = "odd units"
 
 
 @pytest.fixture(scope="module")
-def original():
-    return simulate("kinematic", seed=11, duration_s=30.0).run
+def original(sim):
+    """Read only (the session's cached simulation)."""
+    return sim("kinematic", 11, 30.0, ekf=True).run
 
 
 def odd_table(run) -> pd.DataFrame:

@@ -1,10 +1,13 @@
-"""Each refit recovers what was planted: a lever arm, a hard iron, a gyro scale/misalignment matrix."""
+"""Each refit recovers what was planted: a lever arm, a hard iron, a gyro scale/misalignment matrix;
+the gyro-matrix rounds of the full smoother recover a simulated gyro's."""
 
 from __future__ import annotations
 
 import numpy as np
 
+from ahrsref.datasets.simulate import SensorModel, simulate
 from ahrsref.geometry import quat_from_rotvec, quat_multiply, quat_to_matrix
+from ahrsref.smoother import SmootherParams, smooth_attitude
 from ahrsref.smoother.integration import dead_reckoning
 from ahrsref.smoother.rounds import fit_hard_iron, fit_lever_arm, lever_arm_matrix, update_gyro_matrix
 from ahrsref.smoother.setup import keyframes
@@ -51,3 +54,20 @@ def test_gyro_matrix_is_recovered():
     # sanity: the fitted matrix turns the raw gyro into the true rotation
     q_fix = dead_reckoning(omega_raw @ m.T, np.full(n, dt), kf, zero)[1]
     assert np.abs(quat_multiply(q_fix[-1], [1.0, 0, 0, 0]) - q_true_kf[-1]).max() < 5e-3
+
+
+def test_gyro_scale_and_misalignment_rounds(true_calibration, errors_deg):
+    """Rounds of the gyro-matrix fit recover the x/y scale and misalignment a
+    simulated gyro has (the z scale only in part: see the README)."""
+    e_true = np.array([[0.01, 0.005, 0.0], [-0.004, -0.01, 0.003], [0.002, 0.0, 0.02]])
+    s = simulate("static", seed=4, sensor=SensorModel(gyro_scale_misalignment=tuple(map(tuple, e_true))),
+                 sample_ekf=False)
+    cal = true_calibration(s.run)
+    off = smooth_attitude(s.run, calibration=cal)
+    fit = smooth_attitude(s.run, SmootherParams(gyro_scale_rounds=3), calibration=cal)
+    resid = fit.gyro_matrix @ (np.eye(3) + e_true) - np.eye(3)
+    xy = resid[:2, :2]
+    assert np.abs(xy).max() < 0.003, resid  # was up to 0.01
+    assert np.abs(resid).max() < 0.019  # z scale: 2 % before
+    rms = lambda e: float(np.sqrt(np.mean(e**2)))  # noqa: E731
+    assert rms(errors_deg(fit.q_nb_wxyz, s.run)[:, 2]) < rms(errors_deg(off.q_nb_wxyz, s.run)[:, 2])
