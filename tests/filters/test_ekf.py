@@ -118,7 +118,7 @@ def disturbed_turn() -> Run:
     nominal forward speed (no speed table), and a magnet near the sensor for 3 s."""
     sensor = SensorModel(hard_iron_ut=(0.0, 0.0, 0.0), soft_iron_distortion=tuple(map(tuple, np.eye(3))),
                          declination_deg=DECLINATION_DEG)
-    part = simulate("fms", seed=11, duration_s=60.0, sensor=sensor, sample_ekf=False).run.slice(2500, 4500)
+    part = simulate("fms", seed=11, duration_s=60.0, sensor=sensor).run.slice(2500, 4500)
     mag = part.mag.copy()
     t_rel = mag["t"].to_numpy() - part.t_s[0]
     mag.loc[(t_rel >= MAGNET_SPAN_S[0]) & (t_rel < MAGNET_SPAN_S[1]), "my"] += MAGNET_UT

@@ -1,11 +1,9 @@
-"""Run folders: exact round trip, every validation path, exit code 2 and no partial output."""
+"""Table and meta checks of a run folder (datasets/validate.py, through read_run): each broken
+table or meta is one clear InputError (and exit 2 from the CLI); a few NaN rows and gaps are
+warnings; NaN reference rows are kept."""
 
 from __future__ import annotations
 
-import json
-import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -13,44 +11,9 @@ import pandas as pd
 import pytest
 
 from ahrsref.cli import main
-from ahrsref.datasets.run import Run, read_run, write_attitude, write_run
+from ahrsref.datasets.run import read_run
+from ahrsref.datasets.validate import validate_meta
 from ahrsref.errors import AhrsrefWarning, InputError
-from ahrsref.pipelines import simulate_run
-
-
-@pytest.fixture(scope="module")
-def small_run() -> Run:
-    return simulate_run("fms", seed=7, duration_s=20.0).run
-
-
-@pytest.fixture
-def run_dir(tmp_path: Path, small_run: Run) -> Path:
-    return write_run(small_run, tmp_path / "run")
-
-
-def test_round_trip_is_exact(small_run: Run, run_dir: Path):
-    back = read_run(run_dir)
-    pd.testing.assert_frame_equal(back.imu, small_run.imu, check_exact=True)
-    pd.testing.assert_frame_equal(back.mag, small_run.mag, check_exact=True)
-    assert set(back.attitude) == {"truth", "ekf"}
-    for k, df in small_run.attitude.items():
-        pd.testing.assert_frame_equal(back.attitude[k], df, check_exact=True)
-    for k, df in small_run.aiding.items():
-        pd.testing.assert_frame_equal(back.aiding[k], df, check_exact=True)
-    assert back.meta == json.loads(json.dumps(small_run.meta))
-    assert json.loads((run_dir / "meta.json").read_text())["schema"] == 1
-
-
-def test_scored_and_write_attitude_round_trip(small_run: Run, tmp_path: Path):
-    t = small_run.t_s
-    run = Run(imu=small_run.imu, meta=small_run.meta,
-              scored=pd.DataFrame({"t": t, "scored": t > 5.0}))
-    d = write_run(run, tmp_path / "r")
-    assert read_run(d).scored["scored"].to_numpy().tolist() == (t > 5.0).tolist()
-    att = small_run.attitude["truth"].iloc[:, :5].copy()
-    att["sigma_roll"] = att["sigma_pitch"] = att["sigma_yaw"] = 0.001
-    write_attitude(d, "smoothed", att)
-    pd.testing.assert_frame_equal(read_run(d).attitude["smoothed"], att, check_exact=True)
 
 
 def _break(run_dir: Path, table: str, fn) -> None:
@@ -114,18 +77,6 @@ def test_reference_nan_rows_are_kept(run_dir: Path):
     assert att.qw.isna().sum() == 101 and len(att) == 2001
 
 
-def test_bad_files(run_dir: Path, tmp_path: Path):
-    p = run_dir / "imu.parquet"
-    p.write_bytes(p.read_bytes()[: p.stat().st_size // 2])
-    with pytest.raises(InputError, match=r"imu.parquet: not a readable Parquet file"):
-        read_run(run_dir)
-    with pytest.raises(InputError, match=r"no such run folder"):
-        read_run(tmp_path / "nope")
-    (tmp_path / "empty").mkdir()
-    with pytest.raises(InputError, match=r"not a run folder \(no meta.json\)"):
-        read_run(tmp_path / "empty")
-
-
 @pytest.mark.parametrize(
     ("meta", "match"),
     [
@@ -142,29 +93,6 @@ def test_bad_meta(run_dir: Path, meta: str, match: str):
         read_run(run_dir)
 
 
-def test_write_refuses_foreign_folder_and_leaves_nothing(small_run: Run, tmp_path: Path):
-    foreign = tmp_path / "foreign"
-    foreign.mkdir()
-    (foreign / "keep.txt").write_text("mine")
-    with pytest.raises(InputError, match="is not empty and is not a run folder"):
-        write_run(small_run, foreign)
-    assert [p.name for p in foreign.iterdir()] == ["keep.txt"]
-    bad = Run(imu=small_run.imu, meta=small_run.meta, attitude={"bad name/x": small_run.attitude["ekf"]})
-    with pytest.raises(InputError, match="not usable as a file name"):
-        write_run(bad, tmp_path / "new")
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["foreign"]
-
-
-def test_cli_exit_2_one_line_no_traceback(run_dir: Path, tmp_path: Path):
-    shutil.rmtree(run_dir / "attitude")
-    exe = Path(sys.executable).with_name("ahrsref")
-    r = subprocess.run([str(exe), "export", "tum", str(run_dir), "ekf", "--out", str(tmp_path / "x.tum")],
-                       capture_output=True, text=True, check=False)
-    assert r.returncode == 2
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and "no attitude table 'ekf'" in lines[0] and "Traceback" not in r.stderr
-    assert not (tmp_path / "x.tum").exists()
-    r = subprocess.run([str(exe), "simulate", "fms", "--out", str(tmp_path / "s"), "--duration", "-3"],
-                       capture_output=True, text=True, check=False)
-    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
-    assert not (tmp_path / "s").exists()
+def test_magnetometer_calibrated_meta_checked():
+    with pytest.raises(InputError, match="magnetometer_calibrated 'yes', expected true or false"):
+        validate_meta({"schema": 1, "magnetometer_calibrated": "yes"}, "meta.json")

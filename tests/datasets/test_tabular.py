@@ -16,7 +16,6 @@ from ahrsref.geometry import (
     frd_to_flu,
     quat_to_euler_zyx,
 )
-from ahrsref.pipelines import simulate_run
 
 MAP = """
 [time]
@@ -55,8 +54,9 @@ name = "odd units"
 
 
 @pytest.fixture(scope="module")
-def original():
-    return simulate_run("kinematic", seed=11, duration_s=30.0).run
+def original(sim):
+    """Read only (the session's cached simulation)."""
+    return sim("kinematic", 11, 30.0, ekf=True).run
 
 
 def odd_table(run) -> pd.DataFrame:
