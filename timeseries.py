@@ -1,7 +1,7 @@
 """Numpy-only signal helpers shared by every estimator: centred window means,
 spans of a boolean mask, rest detection and white-noise density at rest.
 
-Layer 0 (DESIGN.md): imports numpy and the standard library only.
+Layer 0 (DESIGN.md): imports numpy, the standard library and `ahrsref.geometry` only.
 
 Rest detector (`rest_mask`, `rest_spans`): a time is at rest when, over the
 centred window of `RestThresholds.window_s`, every gyro axis has a standard
@@ -20,8 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-#: Standard gravity [m/s^2] (also in `ahrsref.geometry`).
-_G0_M_S2 = 9.80665
+from ahrsref.geometry import G0_M_S2
 
 
 def window_mean(values: np.ndarray, t: np.ndarray, t_query: np.ndarray, half_s: float) -> np.ndarray:
@@ -96,7 +95,7 @@ def rest_mask(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray, thresholds: Re
     still: np.ndarray = (sd_g.max(axis=1) < thresholds.gyro_std_rad_s) & (
         sd_a.max(axis=1) < thresholds.accel_std_m_s2)
     if math.isfinite(thresholds.gravity_dev_m_s2):
-        still &= np.abs(np.linalg.norm(a1, axis=1) - _G0_M_S2) < thresholds.gravity_dev_m_s2
+        still &= np.abs(np.linalg.norm(a1, axis=1) - G0_M_S2) < thresholds.gravity_dev_m_s2
     if math.isfinite(thresholds.rate_rad_s):
         rate = g1 if bias_rad_s is None else g1 - bias_rad_s
         still &= np.linalg.norm(rate, axis=1) < thresholds.rate_rad_s

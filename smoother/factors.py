@@ -3,7 +3,7 @@
 The GTSAM wheel has no magnetometer factor with the hard iron or the field as
 variables (``MagFactor2``/``MagFactor3`` are not exposed), so these two carry
 them. Each has a pure-NumPy ``*_error`` function (residual and Jacobians) that
-the factor wraps and that tests/test_factors.py checks against numerical
+the factor wraps and that tests/smoother/test_factors.py checks against numerical
 derivatives. Jacobians follow GTSAM's conventions: ``Rot3`` perturbed on the
 right (R Exp(delta)), vectors additively.
 

@@ -42,3 +42,15 @@ def test_mag_states_rule(sim, true_calibration):
     assert np.isfinite(smooth_attitude(run, calibration=poor).hard_iron_ut).all()
     run.meta["magnetometer_calibrated"] = True
     assert np.isnan(smooth_attitude(run).hard_iron_ut).all()
+
+
+def test_bias_nodes_one_state_per_interval():
+    from ahrsref.smoother.setup import bias_nodes
+
+    t_kf = np.arange(0.0, 5.05, 0.1)  # 51 keyframes over 5 s
+    node, n_nodes, t_node = bias_nodes(t_kf, 1.0)
+    assert n_nodes == 6 and node[0] == 0 and node[-1] == 5
+    assert (np.diff(node) >= 0).all() and (np.diff(node) <= 1).all()
+    np.testing.assert_allclose(t_node, [0.0, 1.0, 2.0, 3.0, 4.0, 5.0], atol=1e-9)
+    # every keyframe belongs to the state whose interval holds it
+    np.testing.assert_array_equal(node, np.minimum(np.floor(t_kf / 1.0 + 1e-9), 5).astype(int))
