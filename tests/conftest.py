@@ -1,5 +1,6 @@
 """Shared fixtures: the BROAD data folder (skip when absent), simulated runs cached per
-session, and the truth helpers the smoother tests score against.
+session, the truth helpers the smoother tests score against, and the run folders and grid
+files of the tuning tests (pipelines/test_tune.py, cli/test_tune.py).
 
 `sim(profile, seed, duration_s)` simulates once per key (profile, seed, duration_s,
 condition, ekf) and hands every caller the same `Simulation`. A test that changes a run
@@ -20,8 +21,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ahrsref.datasets.run import Run
-from ahrsref.datasets.simulate import Simulation, simulate
+from ahrsref.datasets.run import Run, write_run
+from ahrsref.datasets.simulate import SensorModel, Simulation, simulate
 from ahrsref.geometry import quat_to_euler_zyx, wrap_angle_deg
 from ahrsref.pipelines.simulate import simulate_run
 
@@ -110,3 +111,36 @@ def true_calibration() -> Callable[[Run], dict]:
 def errors_deg() -> Callable[[np.ndarray, Run], np.ndarray]:
     """``errors_deg(q_est, run)``: (N, 3) roll, pitch, yaw error [deg] against the run's truth."""
     return _errors_deg
+
+
+@pytest.fixture(scope="session")
+def tune_runs() -> Callable[..., list[str]]:
+    """``tune_runs(folder, n=2, declination_deg=7.0) -> [run folder, ...]``: fms runs (seeds 30,
+    31, ...; conditions I, II, ...) of a sensor whose field is turned by a declination, written
+    under ``folder`` as r0, r1, ... with the true calibration. Simulated once per session."""
+    cache: dict[tuple[int, float], Run] = {}
+
+    def make(folder: Path, n: int = 2, declination_deg: float = 7.0) -> list[str]:
+        out = []
+        for i in range(n):
+            if (i, declination_deg) not in cache:
+                cache[i, declination_deg] = simulate("fms", seed=30 + i, condition="I" if i % 2 == 0 else "II",
+                                                     sensor=SensorModel(declination_deg=declination_deg)).run
+            run = cache[i, declination_deg]
+            d = write_run(run, folder / f"r{i}")
+            (d / "calibration.json").write_text(json.dumps(_true_calibration(run)))
+            out.append(str(d))
+        return out
+
+    return make
+
+
+@pytest.fixture(scope="session")
+def grid_file() -> Callable[..., Path]:
+    """``grid_file(folder, text, name="g.toml") -> path``: a tuning grid file holding ``text``."""
+
+    def make(folder: Path, text: str, name: str = "g.toml") -> Path:
+        (folder / name).write_text(text)
+        return folder / name
+
+    return make

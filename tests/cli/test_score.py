@@ -1,10 +1,17 @@
-"""The score command's argument parsing."""
+"""`ahrsref score`: its argument parsing; one run and several (a summary); bad input, an
+infinite limit and output folders that would hide data refused with exit 2."""
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
+import pandas as pd
 import pytest
 
+from ahrsref.cli import main
 from ahrsref.cli.score import parse_align, parse_spec
+from ahrsref.datasets.run import write_run
 from ahrsref.errors import InputError
 
 
@@ -18,3 +25,49 @@ def test_spec_and_align():
             parse_spec(bad)
     with pytest.raises(InputError, match="unknown spin"):
         parse_align("time,spin")
+
+
+def test_score_command_single_and_several_runs(sim, tmp_path: Path, capsys):
+    for seed in (1, 2):
+        write_run(sim("fms", seed, 40.0, ekf=True).run, tmp_path / f"r{seed}")
+    assert main(["--quiet", "score", str(tmp_path / "r1"), "--estimate", "ekf", "--reference", "truth",
+                 "--align", "heading", "--out", str(tmp_path / "one")]) == 0
+    out = capsys.readouterr().out
+    assert "ekf against truth" in out and "spec" in out
+    m = json.loads((tmp_path / "one" / "metrics.json").read_text())
+    assert m["alignment"]["time_offset_s"] == 0.0 and m["alignment"]["heading_offset_deg"] != 0.0
+    assert main(["--quiet", "score", str(tmp_path / "r1"), str(tmp_path / "r2"), "--estimate", "ekf",
+                 "--reference", "truth", "--out", str(tmp_path / "two")]) == 0
+    assert (tmp_path / "two" / "r1" / "metrics.json").is_file() and (tmp_path / "two" / "r2" / "report.md").is_file()
+    summary = pd.read_csv(tmp_path / "two" / "summary.csv")
+    assert list(summary["run"]) == ["sim-fms-I-seed1", "sim-fms-I-seed2"]
+    assert "mean" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(("extra", "match"), [
+    (["--estimate", "nope", "--reference", "truth"], "no attitude table 'nope' (the run has: ekf, truth)"),
+    (["--estimate", "ekf", "--reference", "truth", "--align", "time,spin"], "unknown spin"),
+    (["--estimate", "ekf", "--reference", "truth", "--spec", "roll_pitch=x"], "expected a number of degrees"),
+    (["--estimate", "ekf", "--reference", "truth", "--spec", "yaw=3"], "unknown limit 'yaw'"),
+])
+def test_score_bad_input_exit_2(sim, tmp_path: Path, capsys, extra: list[str], match: str):
+    write_run(sim("fms", 1, 10.0, ekf=True).run, tmp_path / "r")
+    assert main(["--quiet", "score", str(tmp_path / "r"), *extra, "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and match in err, err
+    assert not (tmp_path / "o").exists()
+
+
+def test_infinite_limit_and_outputs_that_would_hide_data(sim, tmp_path: Path, capsys):
+    """Fixes from review: an infinite limit, --out inside the run folder, --out a file
+    (the short and constant cases: tests/eval/test_score.py)."""
+    write_run(sim("fms", 1, 10.0, ekf=True).run, tmp_path / "r")
+    assert main(["--quiet", "score", str(tmp_path / "r"), "--estimate", "ekf", "--reference", "truth",
+                 "--spec", "roll_pitch=inf", "--out", str(tmp_path / "x")]) == 2
+    assert main(["--quiet", "score", str(tmp_path / "r"), "--estimate", "ekf", "--reference", "truth",
+                 "--out", str(tmp_path / "r" / "attitude")]) == 2
+    assert "inside the run folder" in capsys.readouterr().err
+    (tmp_path / "afile").write_text("x")
+    assert main(["--quiet", "score", str(tmp_path / "r"), "--estimate", "ekf", "--reference", "truth",
+                 "--out", str(tmp_path / "afile")]) == 2
+    assert (tmp_path / "afile").read_text() == "x"

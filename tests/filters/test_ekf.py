@@ -7,10 +7,14 @@ re-acquisition), with whole matrices and ``np.linalg`` instead of the kernel's
 scalar loops. Both run over the same 20 s of a simulated fms run that holds a
 turn (the G-slave engages) and a planted magnet-like field disturbance (the
 gate rejects it, and after `MAG_REACQUIRE` rejections takes one again).
+
+And the replay on whole simulated runs: the seed spec per profile, the static bias, G-slave
+holding tilt in turns without a speed, a late magnetometer's heading lock.
 """
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 
@@ -20,6 +24,7 @@ import pytest
 from ahrsref.datasets.run import Run
 from ahrsref.datasets.sensor_model import SensorModel
 from ahrsref.datasets.simulate import simulate
+from ahrsref.eval.align import body_rates
 from ahrsref.filters.ekf import MAG_REACQUIRE, EkfParams, replay
 from ahrsref.geometry import G0_M_S2
 
@@ -147,3 +152,43 @@ def test_kernel_equals_a_matrix_form_mekf(disturbed_turn: Run):
     assert np.abs(res.sigma_rad - s).max() < 1e-10  # rad
     # and the filter is a filter: tilt sigma well below its start after 20 s
     assert (res.sigma_rad[-1, :2] < 0.2 * p.initial_attitude_sigma_rad).all()
+
+
+@pytest.mark.parametrize(("profile", "condition"), [("static", "I"), ("kinematic", "I"), ("fms", "I"), ("fms", "II")])
+def test_ekf_meets_the_seed_spec(sim, true_calibration, errors_deg, profile: str, condition: str):
+    run = sim(profile, 5, condition=condition).run
+    e = errors_deg(replay(run, calibration=true_calibration(run)).q_nb_wxyz, run)[run.t_s > 30.0]
+    mx = np.abs(e).max(axis=0)
+    assert mx[0] < 1.0 and mx[1] < 1.0 and mx[2] < 3.0, mx
+
+
+def test_static_bias_converges(sim, true_calibration):
+    s = sim("static", 6)
+    res = replay(s.run, calibration=true_calibration(s.run))
+    truth = s.gyro_bias_rad_s + s.earth_rate_b_rad_s
+    err_deg_h = np.degrees(np.abs(res.gyro_bias_rad_s[-1000:] - truth[-1000:]).mean(axis=0)) * 3600
+    assert (err_deg_h < 30.0).all(), err_deg_h  # from a 100 deg/h turn-on bias per axis
+
+
+def test_gslave_keeps_tilt_in_turns_without_a_speed(sim, true_calibration, errors_deg):
+    run = sim("fms", 21).run
+    qt = run.attitude["truth"][["qw", "qx", "qy", "qz"]].to_numpy()
+    turn = np.abs(np.degrees(body_rates(run.t_s, qt)[:, 2])) > 1.0
+    roll = {}
+    for gs in (False, True):
+        p = dataclasses.replace(EkfParams(), gslave=gs, use_speed=False)
+        roll[gs] = float(np.sqrt(np.mean(errors_deg(replay(run, p, true_calibration(run)).q_nb_wxyz,
+                                                    run)[turn, 0] ** 2)))
+    assert roll[False] > 0.5 and roll[True] < 0.25, roll  # the centripetal term tilts it, G-slave holds
+
+
+def test_late_magnetometer_heading_recovers(sim, true_calibration, errors_deg):
+    """A field that starts at 100 s: the filter starts level with an open heading and
+    locks on when the field comes (it used to start from a field extrapolated back)."""
+    run = copy.deepcopy(sim("fms", 1).run)
+    run.mag = run.mag[run.mag["t"] >= 100.0].reset_index(drop=True)
+    with pytest.warns(Warning, match="covers"):
+        res = replay(run, calibration=true_calibration(run))
+    e = errors_deg(res.q_nb_wxyz, run)
+    late = run.t_s > 120.0
+    assert np.sqrt(np.mean(e[late, 2] ** 2)) < 1.0

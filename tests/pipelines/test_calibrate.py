@@ -1,4 +1,5 @@
-"""calibrate_run: the level mask, and the JSON + plots written all or nothing."""
+"""calibrate_run: the level mask, the smoother's residual hard iron beside the fit, and the
+JSON + plots written all or nothing."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ from ahrsref.datasets.run import Run, write_run
 from ahrsref.datasets.simulate import simulate
 from ahrsref.errors import InputError
 from ahrsref.geometry import G0_M_S2
-from ahrsref.pipelines import calibrate_run
+from ahrsref.pipelines import calibrate_run, calibrate_with_check
 from ahrsref.pipelines.calibrate import LEVEL_TILT_DEG, level_mask
 
 
@@ -27,6 +28,13 @@ def test_level_mask_is_tilt_within_the_threshold():
     mag = pd.DataFrame({"t": t, "mx": 20.0, "my": 0.0, "mz": 40.0})
     mask = level_mask(Run(imu=imu, meta={"name": "x"}, mag=mag))
     assert mask.tolist() == [True, True, True, False, False, True]  # upside down is level too
+
+
+def test_smoother_residual_beside_the_fit(sim):
+    res = calibrate_with_check(sim("tumble", 9).run)
+    assert np.isfinite(res.smoother_residual_ut).all()
+    assert np.abs(res.smoother_residual_ut).max() < 0.5  # the fit leaves almost nothing
+    assert "smoother_residual_hard_iron_uT" in res.to_json()["mag"]
 
 
 def test_calibrate_run_writes_json_and_plots(tmp_path: Path):

@@ -1,4 +1,4 @@
-"""simulate_run: the simulator's sensor data plus the EKF replayed on them."""
+"""simulate_run: the simulator's sensor data plus the EKF replayed on them, the same for a seed."""
 
 from __future__ import annotations
 
@@ -32,3 +32,11 @@ def test_each_random_stream_is_its_own():
     longer = simulate("static", seed=3, duration_s=40.0)  # more samples: the turn-on biases are the same
     np.testing.assert_array_equal(longer.gyro_bias_rad_s[0], base.gyro_bias_rad_s[0])
     np.testing.assert_array_equal(longer.accel_bias_m_s2, base.accel_bias_m_s2)
+
+
+def test_deterministic_for_a_seed():
+    a = simulate_run("fms", seed=4, duration_s=20).run
+    b = simulate_run("fms", seed=4, duration_s=20).run
+    c = simulate_run("fms", seed=5, duration_s=20).run
+    assert a.imu.equals(b.imu) and a.mag.equals(b.mag) and a.attitude["ekf"].equals(b.attitude["ekf"])
+    assert not a.imu.equals(c.imu)

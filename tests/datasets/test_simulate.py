@@ -1,16 +1,14 @@
-"""Simulator self-consistency: kinematics, noise levels, specific force, centripetal term."""
+"""Simulator self-consistency: kinematics, noise levels, specific force, centripetal term,
+the magnetometer model, the turn-on gyro bias size."""
 
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from ahrsref.cli import main
-from ahrsref.datasets.run import read_run
-from ahrsref.datasets.simulate import FMS_SPEED_M_S, PROFILES, SensorModel, simulate
+from ahrsref.datasets.simulate import FMS_SPEED_M_S, SensorModel, simulate
 from ahrsref.geometry import (
     G0_M_S2,
     integrate_body_rate,
@@ -21,26 +19,17 @@ from ahrsref.geometry import (
     quat_to_matrix,
     quat_to_rotvec,
 )
-from ahrsref.pipelines import simulate_run
 
 
 def quats(df) -> np.ndarray:
     return df[["qw", "qx", "qy", "qz"]].to_numpy()
 
 
-def test_deterministic_for_a_seed():
-    a = simulate_run("fms", seed=4, duration_s=20).run
-    b = simulate_run("fms", seed=4, duration_s=20).run
-    c = simulate_run("fms", seed=5, duration_s=20).run
-    assert a.imu.equals(b.imu) and a.mag.equals(b.mag) and a.attitude["ekf"].equals(b.attitude["ekf"])
-    assert not a.imu.equals(c.imu)
-
-
 @pytest.mark.parametrize("profile", ["fms", "kinematic", "static"])
-def test_noise_free_rate_integrates_to_truth(profile: str):
-    sim = simulate(profile, seed=1, duration_s=180.0)
-    q_true = quats(sim.run.attitude["truth"])
-    q_int = integrate_body_rate(q_true[0], sim.omega_b_rad_s[:-1], 0.01)
+def test_noise_free_rate_integrates_to_truth(sim, profile: str):
+    s = sim(profile, 1, 180.0)
+    q_true = quats(s.run.attitude["truth"])
+    q_int = integrate_body_rate(q_true[0], s.omega_b_rad_s[:-1], 0.01)
     err_deg = np.degrees(quat_angle(quat_multiply(quat_conjugate(q_true), q_int)))
     assert err_deg.max() < 0.01, err_deg.max()
     # and it moved: the check is not trivially met by a still body
@@ -64,16 +53,16 @@ def test_gyro_noise_drift_matches_density():
 
 
 @pytest.mark.parametrize("profile", ["kinematic", "fms", "static"])
-def test_accelerometer_is_specific_force(profile: str):
+def test_accelerometer_is_specific_force(sim, profile: str):
     """accel - b_a = R_nb^T (a_n - g_n) within noise, a_n from differentiating the velocity."""
-    sim = simulate(profile, seed=2, duration_s=120.0)
+    s = sim(profile, 2, 120.0)
     dt = 0.01
-    a_n = np.gradient(sim.v_n_m_s, dt, axis=0)
+    a_n = np.gradient(s.v_n_m_s, dt, axis=0)
     g_n = np.array([0.0, 0.0, G0_M_S2])
-    r_nb = quat_to_matrix(quats(sim.run.attitude["truth"]))
+    r_nb = quat_to_matrix(quats(s.run.attitude["truth"]))
     expected = np.einsum("nji,nj->ni", r_nb, a_n - g_n)
-    resid = (sim.run.f_b_m_s2 - sim.accel_bias_m_s2 - expected)[2:-2]
-    sigma = sim.sensor.accel_noise_m_s2_rthz * math.sqrt(100.0)
+    resid = (s.run.f_b_m_s2 - s.accel_bias_m_s2 - expected)[2:-2]
+    sigma = s.sensor.accel_noise_m_s2_rthz * math.sqrt(100.0)
     assert np.all(np.abs(resid.mean(axis=0)) < 5 * sigma / math.sqrt(len(resid)))
     np.testing.assert_allclose(resid.std(axis=0), sigma, rtol=0.05)
 
@@ -114,39 +103,3 @@ def test_gyro_bias_is_of_table_1_size():
     biases = np.array([simulate("fms", seed=s, duration_s=5).gyro_bias_rad_s[0] for s in range(20)])
     rms_deg_h = np.degrees(np.sqrt(np.mean(biases**2))) * 3600
     assert 60 < rms_deg_h < 140
-
-
-@pytest.mark.parametrize("profile", PROFILES)
-def test_cli_profiles_write_valid_runs(tmp_path: Path, profile: str):
-    duration = "600" if profile == "mission" else None
-    args = ["simulate", profile, "--out", str(tmp_path / "r"), "--seed", "9", "-q"]
-    assert main(args + (["--duration", duration] if duration else [])) == 0
-    run = read_run(tmp_path / "r")  # no warnings: pytest turns them into errors
-    assert {"truth", "ekf"} <= set(run.attitude) and "speed" in run.aiding
-    assert ("depth" in run.aiding) == (profile in ("fms", "mission"))
-    q_err = quat_multiply(quats(run.attitude["ekf"]), quat_conjugate(quats(run.attitude["truth"])))
-    ypr = np.degrees(quat_to_euler_zyx(q_err))
-    rms = np.sqrt(np.mean(ypr[run.t_s > 30.0] ** 2, axis=0))  # the replayed EKF, after it converged
-    assert rms[0] < 3.0 and rms[1] < 1.0 and rms[2] < 1.0, rms
-
-
-def test_sensor_file_sets_field_and_dip(tmp_path: Path, capsys):
-    (tmp_path / "s.toml").write_text("field_ut = 30.0\ndip_deg = 40.0\nhard_iron_ut = [0.0, 0.0, 0.0]\n"
-                                     "soft_iron_distortion = [[1, 0, 0], [0, 1, 0], [0, 0, 1]]\n")
-    assert main(["simulate", "static", "--duration", "30", "--sensor", str(tmp_path / "s.toml"),
-                 "--out", str(tmp_path / "r")]) == 0
-    run = read_run(tmp_path / "r")
-    mag = run.mag[["mx", "my", "mz"]].to_numpy()
-    assert abs(np.linalg.norm(mag, axis=1).mean() - 30.0) < 0.05
-    r_nb = quat_to_matrix(quats(run.attitude["truth"]))
-    m_n = np.einsum("nij,nj->ni", r_nb, mag).mean(axis=0)
-    assert abs(np.degrees(np.arctan2(m_n[2], np.hypot(m_n[0], m_n[1]))) - 40.0) < 0.1
-    assert run.meta["magnetic"] == {"declination_deg": 0.0, "dip_deg": 40.0, "field_uT": 30.0}
-    for bad, match in (("fieldut = 3", "unknown sensor field 'fieldut'"),
-                       ("field_ut = 'x'", "field_ut = 'x', expected a number"),
-                       ("hard_iron_ut = [1, 2]", "hard_iron_ut must be numbers of shape (3,)"),
-                       ("soft_iron_distortion = [[1, 2, 0], [0, 1, 0], [0, 0, 1]]", "symmetric")):
-        (tmp_path / "b.toml").write_text(bad + "\n")
-        assert main(["simulate", "fms", "--sensor", str(tmp_path / "b.toml"), "--out", str(tmp_path / "x")]) == 2
-        assert match in capsys.readouterr().err or pytest.fail(match)
-        assert not (tmp_path / "x").exists()

@@ -1,5 +1,6 @@
-"""EKF tuning sweeps: grid files, a sweep that finds a known parameter, and
-Dask: a real scheduler and worker on 127.0.0.1, a worker killed mid-sweep, resume."""
+"""`ahrsref tune`: a sweep that finds a known parameter, and Dask: a real scheduler and worker
+on 127.0.0.1, a worker killed mid-sweep, resume, failures as rows, bad sweeps refused (the
+grid files and one task: tests/pipelines/test_tune.py)."""
 
 from __future__ import annotations
 
@@ -16,57 +17,15 @@ import pandas as pd
 import pytest
 
 from ahrsref.cli import main
-from ahrsref.datasets.run import write_run
-from ahrsref.datasets.simulate import SensorModel, simulate
-from ahrsref.errors import InputError
-from ahrsref.pipelines.tune import load_grid
 
 EXE = str(Path(sys.executable).with_name("ahrsref"))
 
 
-def _runs(tmp_path: Path, n: int = 2, declination_deg: float = 7.0) -> list[str]:
-    """fms runs of a sensor whose field is turned by a declination, with the true calibration."""
-    out = []
-    for i in range(n):
-        run = simulate("fms", seed=30 + i, condition="I" if i % 2 == 0 else "II",
-                       sensor=SensorModel(declination_deg=declination_deg)).run
-        d = write_run(run, tmp_path / f"r{i}")
-        sim = run.meta["simulation"]
-        (d / "calibration.json").write_text(json.dumps(
-            {"mag": {"hard_iron_uT": sim["hard_iron_uT"], "soft_iron": sim["soft_iron"]}}))
-        out.append(str(d))
-    return out
-
-
-def _grid(tmp_path: Path, text: str, name: str = "g.toml") -> Path:
-    (tmp_path / name).write_text(text)
-    return tmp_path / name
-
-
-def test_grid_file(tmp_path: Path):
-    g = load_grid(_grid(tmp_path, 'reference = "truth"\n[fixed]\nuse_speed = false\n'
-                                  "[grid]\nsigma_mag_rad = [0.02, 0.05]\ngslave_factor = [1.0, 10.0, 30.0]\n"))
-    assert len(g.points) == 6 and all(p["use_speed"] is False for p in g.points) and g.reference == "truth"
-    r = load_grid(_grid(tmp_path, "[random]\npoints = 40\nseed = 3\n[random.ranges]\n"
-                                  "sigma_accel_rad = [0.01, 0.2]\ngyro_noise_rad_s_rthz = {log = [1e-4, 1e-2]}\n"))
-    vals = [p["gyro_noise_rad_s_rthz"] for p in r.points]
-    assert len(r.points) == 40 and min(vals) >= 1e-4 and max(vals) <= 1e-2
-    assert sum(v < 1e-3 for v in vals) > 10  # log-uniform: about half below the geometric middle
-    for bad, match in (("[grid]\nnope = [1.0]\n", "unknown EKF parameter 'nope'"),
-                       ("[grid]\nsigma_mag_rad = [-1.0]\n", "expected a positive number"),
-                       ("[grid]\nsigma_mag_rad = 0.1\n", "expected a non-empty list"),
-                       ("[random]\npoints = 5\n[random.ranges]\nsigma_mag_rad = [1.0, 0.5]\n", "low < high"),
-                       ('objective = "best"\n[grid]\nsigma_mag_rad = [0.1]\n', "objective 'best'"),
-                       ("[grid]\nsigma_mag_rad = [0.1]\n[random]\npoints = 2\n", "exactly one of")):
-        with pytest.raises(InputError, match=match):
-            load_grid(_grid(tmp_path, bad))
-
-
 @pytest.mark.slow
-def test_sweep_finds_the_declination(tmp_path: Path, capsys):
+def test_sweep_finds_the_declination(tune_runs, grid_file, tmp_path: Path, capsys):
     """The synthetic case makes declination 7 deg best: the sweep finds 7.5 (grid step 2.5)."""
-    runs = _runs(tmp_path)
-    grid = _grid(tmp_path, 'reference = "truth"\n[grid]\ndeclination_deg = [0.0, 2.5, 5.0, 7.5, 10.0]\n')
+    runs = tune_runs(tmp_path)
+    grid = grid_file(tmp_path, 'reference = "truth"\n[grid]\ndeclination_deg = [0.0, 2.5, 5.0, 7.5, 10.0]\n')
     assert main(["--quiet", "tune", *runs, "--grid", str(grid), "--out", str(tmp_path / "out"),
                  "--workers", "2"]) == 0
     df = pd.read_parquet(tmp_path / "out" / "results.parquet")
@@ -108,12 +67,12 @@ def _lines(path: Path) -> int:
 
 
 @pytest.mark.slow
-def test_real_scheduler_and_worker_lost_mid_sweep(tmp_path: Path):
+def test_real_scheduler_and_worker_lost_mid_sweep(tune_runs, grid_file, tmp_path: Path):
     """A sweep through --scheduler on a real scheduler and worker; the worker is
     killed mid-sweep, a new one joins, and every task ends with exactly one row."""
-    runs = _runs(tmp_path, n=2)
-    grid = _grid(tmp_path, 'reference = "truth"\n[grid]\ndeclination_deg = [0.0, 2.0, 4.0, 6.0, 8.0, 10.0]\n'
-                           "sigma_mag_rad = [0.02, 0.05]\n")  # 12 points x 2 runs = 24 tasks
+    runs = tune_runs(tmp_path, n=2)
+    grid = grid_file(tmp_path, 'reference = "truth"\n[grid]\ndeclination_deg = [0.0, 2.0, 4.0, 6.0, 8.0, 10.0]\n'
+                               "sigma_mag_rad = [0.02, 0.05]\n")  # 12 points x 2 runs = 24 tasks
     port = _free_port()
     addr = f"tcp://127.0.0.1:{port}"
     procs = [_start(["scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
@@ -147,9 +106,9 @@ def test_real_scheduler_and_worker_lost_mid_sweep(tmp_path: Path):
 
 
 @pytest.mark.slow
-def test_resume_skips_finished_tasks(tmp_path: Path, capsys):
-    runs = _runs(tmp_path, n=1)
-    grid = _grid(tmp_path, 'reference = "truth"\n[grid]\ndeclination_deg = [0.0, 5.0, 7.5, 10.0]\n')
+def test_resume_skips_finished_tasks(tune_runs, grid_file, tmp_path: Path, capsys):
+    runs = tune_runs(tmp_path, n=1)
+    grid = grid_file(tmp_path, 'reference = "truth"\n[grid]\ndeclination_deg = [0.0, 5.0, 7.5, 10.0]\n')
     out = tmp_path / "out"
     args = ["--quiet", "tune", *runs, "--grid", str(grid), "--out", str(out), "--workers", "1"]
     assert main(args) == 0
@@ -167,15 +126,15 @@ def test_resume_skips_finished_tasks(tmp_path: Path, capsys):
 
 
 @pytest.mark.slow
-def test_failures_are_rows_and_bad_sweeps_refused(tmp_path: Path, capsys):
+def test_failures_are_rows_and_bad_sweeps_refused(tune_runs, grid_file, tmp_path: Path, capsys):
     """Fixes from review: a point that fails is a row (score inf), not the end of
     the sweep; a run given twice, another sweep's results, a dead scheduler and
     a bad --workers are refused with one line."""
-    runs = _runs(tmp_path, n=1)
+    runs = tune_runs(tmp_path, n=1)
     out = tmp_path / "out"
-    grid = _grid(tmp_path, 'reference = "truth"\n[grid]\ndeclination_deg = [0.0, 7.5]\n')
+    grid = grid_file(tmp_path, 'reference = "truth"\n[grid]\ndeclination_deg = [0.0, 7.5]\n')
     (Path(runs[0]) / "attitude" / "truth.parquet").rename(Path(runs[0]) / "attitude" / "truth2.parquet")
-    bad = _grid(tmp_path, 'reference = "truth2"\n[grid]\ndeclination_deg = [0.0, 7.5]\n', "bad.toml")
+    bad = grid_file(tmp_path, 'reference = "truth2"\n[grid]\ndeclination_deg = [0.0, 7.5]\n', "bad.toml")
     assert main(["--quiet", "tune", runs[0], "--grid", str(bad), "--out", str(out), "--workers", "1"]) == 0
     df = pd.read_csv(out / "results.csv")
     assert len(df) == 2 and df["score"].notna().all()
@@ -186,7 +145,7 @@ def test_failures_are_rows_and_bad_sweeps_refused(tmp_path: Path, capsys):
         assert main(["--quiet", "tune", *args, "--out", str(out)]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert match in err[-1], err
-    other = _grid(tmp_path, 'reference = "truth2"\n[grid]\ndeclination_deg = [0.0, 5.0]\n', "other.toml")
+    other = grid_file(tmp_path, 'reference = "truth2"\n[grid]\ndeclination_deg = [0.0, 5.0]\n', "other.toml")
     capsys.readouterr()
     assert main(["--quiet", "tune", runs[0], "--grid", str(other), "--out", str(out), "--resume"]) == 2
     assert "results are of another sweep" in capsys.readouterr().err
@@ -196,13 +155,3 @@ def test_failures_are_rows_and_bad_sweeps_refused(tmp_path: Path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert "cannot reach a Dask scheduler" in err[-1]
     assert not (tmp_path / "o2" / "results.jsonl").exists()
-
-
-def test_a_diverging_point_scores_inf(tmp_path: Path):
-    from ahrsref.pipelines.tune import build_tasks, load_grid, run_task
-
-    runs = _runs(tmp_path, n=1)
-    grid = load_grid(_grid(tmp_path, 'reference = "truth"\n[grid]\nsigma_accel_rad = [10.0]\n'
-                                     "initial_attitude_sigma_rad = [4.0]\ngyro_noise_rad_s_rthz = [1.0]\n"))
-    row = run_task(build_tasks(runs, grid, "truth")[0])
-    assert row["score"] > 1.0  # a filter this loose misses the spec (or diverges: inf), and never wins

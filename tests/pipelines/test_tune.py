@@ -1,0 +1,37 @@
+"""EKF tuning sweeps: grid and random-search files, and one task of a loose filter scored."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from ahrsref.errors import InputError
+from ahrsref.pipelines.tune import build_tasks, load_grid, run_task
+
+
+def test_grid_file(grid_file, tmp_path: Path):
+    g = load_grid(grid_file(tmp_path, 'reference = "truth"\n[fixed]\nuse_speed = false\n'
+                                      "[grid]\nsigma_mag_rad = [0.02, 0.05]\ngslave_factor = [1.0, 10.0, 30.0]\n"))
+    assert len(g.points) == 6 and all(p["use_speed"] is False for p in g.points) and g.reference == "truth"
+    r = load_grid(grid_file(tmp_path, "[random]\npoints = 40\nseed = 3\n[random.ranges]\n"
+                                      "sigma_accel_rad = [0.01, 0.2]\ngyro_noise_rad_s_rthz = {log = [1e-4, 1e-2]}\n"))
+    vals = [p["gyro_noise_rad_s_rthz"] for p in r.points]
+    assert len(r.points) == 40 and min(vals) >= 1e-4 and max(vals) <= 1e-2
+    assert sum(v < 1e-3 for v in vals) > 10  # log-uniform: about half below the geometric middle
+    for bad, match in (("[grid]\nnope = [1.0]\n", "unknown EKF parameter 'nope'"),
+                       ("[grid]\nsigma_mag_rad = [-1.0]\n", "expected a positive number"),
+                       ("[grid]\nsigma_mag_rad = 0.1\n", "expected a non-empty list"),
+                       ("[random]\npoints = 5\n[random.ranges]\nsigma_mag_rad = [1.0, 0.5]\n", "low < high"),
+                       ('objective = "best"\n[grid]\nsigma_mag_rad = [0.1]\n', "objective 'best'"),
+                       ("[grid]\nsigma_mag_rad = [0.1]\n[random]\npoints = 2\n", "exactly one of")):
+        with pytest.raises(InputError, match=match):
+            load_grid(grid_file(tmp_path, bad))
+
+
+def test_a_diverging_point_scores_inf(tune_runs, grid_file, tmp_path: Path):
+    runs = tune_runs(tmp_path, n=1)
+    grid = load_grid(grid_file(tmp_path, 'reference = "truth"\n[grid]\nsigma_accel_rad = [10.0]\n'
+                                         "initial_attitude_sigma_rad = [4.0]\ngyro_noise_rad_s_rthz = [1.0]\n"))
+    row = run_task(build_tasks(runs, grid, "truth")[0])
+    assert row["score"] > 1.0  # a filter this loose misses the spec (or diverges: inf), and never wins
