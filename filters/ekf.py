@@ -211,9 +211,9 @@ def _heading_gain(pm: np.ndarray, rr: np.ndarray, mx: float, my: float, mz: floa
     s2 = c.sigma_mag_rad * c.sigma_mag_rad
     for r in range(6):
         kr = pht[r, 0] / s1
+        kh[r, 0], kh[r, 1], kh[r, 2] = kr * h0, kr * h1, kr * h2
+        kh[r, 3], kh[r, 4], kh[r, 5] = 0.0, 0.0, 0.0
         for col in range(6):
-            hc = (h0, h1, h2)[col] if col < 3 else 0.0
-            kh[r, col] = kr * hc
             kk[r, col] = s2 * kr * pht[col, 0] / s1
     return 0, True
 
@@ -271,7 +271,7 @@ def _propagate(q: np.ndarray, b: np.ndarray, pm: np.ndarray, wx: float, wy: floa
         pm[i + 3, i + 3] += k_b2 * h
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _joseph(pm: np.ndarray, kh: np.ndarray, kk: np.ndarray, a6: np.ndarray,
             t6: np.ndarray) -> None:  # pragma: no cover - compiled
     """pm <- (I - kh) pm (I - kh)^T + kk, symmetric (keeps P positive under tight sigmas)."""
@@ -294,7 +294,7 @@ def _joseph(pm: np.ndarray, kh: np.ndarray, kk: np.ndarray, a6: np.ndarray,
             pm[c, r] = v
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _rot(q: np.ndarray, rr: np.ndarray) -> None:  # pragma: no cover - compiled
     """R_nb of q into rr."""
     w, x, y, z = q[0], q[1], q[2], q[3]
@@ -309,7 +309,7 @@ def _rot(q: np.ndarray, rr: np.ndarray) -> None:  # pragma: no cover - compiled
     rr[2, 2] = 1 - 2 * (x * x + y * y)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _inv3(m: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
     """Inverse of a 3 x 3 matrix into out (cofactors)."""
     a, b, c = m[0, 0], m[0, 1], m[0, 2]
@@ -323,7 +323,7 @@ def _inv3(m: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compile
     out[2, 0], out[2, 1], out[2, 2] = co2 * inv, (b * g - a * h) * inv, (a * e - b * d) * inv
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _inject(q: np.ndarray, b: np.ndarray, dx: np.ndarray) -> None:  # pragma: no cover - compiled
     """q <- q (x) Exp(dtheta), b <- b + db, in place."""
     tx, ty, tz = dx[0], dx[1], dx[2]

@@ -45,8 +45,8 @@ class EkfParams:
     gslave_rate_rad_s: float = param(
         0.01, unit="rad/s", lo=1e-5, hi=100.0,
         doc="|omega| above which G-slave engages (0.01 rad/s = 0.57 deg/s: the fms turns peak at 2 deg/s; "
-            "at 0.05 it never engaged there and the turn roll error without a speed was 0.93 deg RMS, at "
-            "0.01 0.09 deg)")
+            "at 0.05 it never engaged there, as with G-slave off: turn roll error without a speed 0.90-0.94 deg RMS; "
+            "at 0.01 0.02-0.10 deg, benchmarks/ekf.py)")
     gslave_factor: float = param(
         30.0, unit="-", lo=1.0, hi=1e6, doc="accelerometer sigma multiplier while G-slave is engaged")
     use_speed: bool = param(

@@ -70,11 +70,11 @@ def choose_model(run: Run, requested: str) -> str:
     meta.nominal_speed_m_s). With one, the attitude model removes the vehicle's
     accelerations from the specific force by the speed correction, and the
     navigation model (body-frame velocity and depth instead of the
-    bounded-motion prior) does no better for 3-5 x the time. Measured on
-    simulated runs with the true calibration, roll / pitch / heading RMS [deg],
-    attitude vs nav: mission 900 s 0.066/0.099/0.134 vs 0.040/0.098/0.111,
-    kinematic 0.020/0.062/0.101 vs 0.013/0.060/0.081, fms I
-    0.042/0.047/0.048 vs 0.062/0.047/0.039. Without a speed source (hand-held
+    bounded-motion prior) does no better for 3-4 x the time. Measured
+    (benchmarks/models.py) on simulated runs with the true calibration, roll /
+    pitch / heading RMS [deg], attitude vs nav: mission 900 s 0.008/0.045/0.058
+    vs 0.013/0.045/0.059, kinematic 0.012/0.045/0.034 vs 0.013/0.044/0.020,
+    fms I 0.009/0.045/0.053 vs 0.013/0.045/0.045. Without a speed source (hand-held
     or lab data) the navigation model lowered BROAD's inclination (0.56 -> 0.52 deg).
     """
     if requested in ("attitude", "nav"):

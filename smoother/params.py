@@ -126,7 +126,8 @@ class SmootherParams:
             "calibrated and only its horizontal direction is used; auto: on unless the magnetometer is "
             "calibrated (a calibration with mag.hard_iron_uT whose coverage is not poor, or meta.json "
             "magnetometer_calibrated: true). Measured: on uncalibrated simulated runs (hard iron [12, -7, 4] "
-            "uT) on takes the heading RMS from 13-27 deg to 0.04-0.22 deg; on BROAD, whose field is "
+            "uT, soft iron known) on takes the heading RMS from 9-25 deg to 0.04-0.06 deg "
+            "(benchmarks/sim.py --calibration soft); on BROAD, whose field is "
             "calibrated, a free residual hard iron made the mean total worse (1.53 -> 2.03 deg at a 1 uT "
             "prior, 5.09 at 20 uT): where the motion cannot separate it from heading, it trades against "
             "the heading")
