@@ -20,23 +20,12 @@ import time
 from pathlib import Path
 
 import numpy as np
+from common import HEADER, Coverage, broad_errors, coverage, pooled
 
 from ahrsref.datasets.broad import import_broad
-from ahrsref.geometry import attitude_enu_to_ned, quat_conjugate, quat_multiply
+from ahrsref.geometry import attitude_enu_to_ned
 from ahrsref.progress import set_quiet
 from ahrsref.smoother import choose_model, load_params, smooth
-
-
-def broad_errors(q_est: np.ndarray, q_ref: np.ndarray, scored: np.ndarray) -> tuple[float, float, float]:
-    """(total, heading, inclination) RMSE [deg]."""
-    e = quat_multiply(q_est, quat_conjugate(q_ref))
-    ok = scored & np.isfinite(q_ref).all(axis=1)
-    w, z = np.abs(e[ok, 0]), e[ok, 3]
-    total = 2 * np.arccos(np.clip(w, 0.0, 1.0))
-    heading = 2 * np.arctan(np.abs(z / w))
-    incl = 2 * np.arccos(np.clip(np.sqrt(e[ok, 0] ** 2 + z**2), 0.0, 1.0))
-    rmse = [float(np.degrees(np.sqrt(np.mean(x**2)))) for x in (total, heading, incl)]
-    return rmse[0], rmse[1], rmse[2]
 
 
 def peers(run) -> dict[str, np.ndarray]:
@@ -64,6 +53,7 @@ def main() -> None:
     params = load_params(args.params)
     set_quiet(True)
     rows: dict[str, list[tuple[float, float, float]]] = {"ahrsref": [], "offlineVQF": [], "VQF": []}
+    cover: list[tuple[str, Coverage]] = []
     print("Total / heading / inclination RMSE [deg], BROAD metric")
     print()
     print("| trial | ahrsref | offlineVQF | VQF | ahrsref time |")
@@ -76,6 +66,7 @@ def main() -> None:
         elapsed = time.perf_counter() - t0
         q_ref = run.attitude["reference"][["qw", "qx", "qy", "qz"]].to_numpy()
         scored = run.scored["scored"].to_numpy()
+        cover.append((src.stem[:2], coverage(res.q_nb_wxyz, res.sigma_rpy_rad, q_ref, scored)))
         estimates = {"ahrsref": res.q_nb_wxyz, **({} if args.ahrsref_only else peers(run))}
         cells = []
         for name in rows:
@@ -90,6 +81,12 @@ def main() -> None:
     means = [np.mean(v, axis=0) if v else None for v in rows.values()]
     cells = [f"**{m[0]:.2f} / {m[1]:.2f} / {m[2]:.2f}**" if m is not None else "n/a" for m in means]
     print("| **mean** | " + " | ".join(cells) + " | |")
+    print("\nThe smoothed sigma against the error [deg] (movement samples)\n")
+    print(f"| trial | {HEADER} |")
+    print("|---" * 7 + "|")
+    for name, c in cover:
+        print(f"| {name} | {c.row()} |")
+    print("\n" + pooled([c for _, c in cover]))
 
 
 if __name__ == "__main__":
