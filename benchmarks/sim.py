@@ -5,7 +5,7 @@ default the magnetometer is calibrated with the simulator's true hard and soft
 iron; ``soft`` gives only the soft iron and ``none`` nothing, so that the
 graph's own hard-iron states (``mag_states`` auto) have to find it.
 Prints a Markdown table: roll / pitch / heading RMS and max error, 3-sigma
-coverage, gyro-bias error (vs bias + Earth rate) in deg/h, smoothing time.
+and 1-sigma coverage, gyro-bias error (vs bias + Earth rate) in deg/h, smoothing time.
 """
 
 from __future__ import annotations
@@ -30,9 +30,9 @@ def main() -> None:
     seed = args.seed
     set_quiet(True)
     print(f"calibration: {args.calibration}\n")
-    print("| profile | RMS roll / pitch / heading [deg] | max [deg] | 3-sigma coverage | bias err [deg/h] "
+    print("| profile | RMS roll / pitch / heading [deg] | max [deg] | 3-sigma coverage | 1-sigma coverage | bias err [deg/h] "
           "| hard iron est - true [uT] | time |")
-    print("|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|")
     for prof, cond in (("fms", "I"), ("fms", "II"), ("static", "I"), ("kinematic", "I")):
         sim = simulate(prof, seed=seed, condition=cond)
         run = sim.run
@@ -51,6 +51,7 @@ def main() -> None:
         rms = np.sqrt(np.mean(err**2, axis=0))
         mx = np.abs(err).max(axis=0)
         cov = 100 * np.mean(np.abs(err) <= 3 * np.degrees(res.sigma_rpy_rad), axis=0)
+        cov1 = 100 * np.mean(np.abs(err) <= np.degrees(res.sigma_rpy_rad), axis=0)
         b_err = res.gyro_bias_rad_s - sim.gyro_bias_rad_s - sim.earth_rate_b_rad_s
         b_rms = np.degrees(np.sqrt(np.mean(np.sum(b_err**2, axis=1)))) * 3600
         name = f"{prof} {cond}" if prof == "fms" else prof
@@ -62,7 +63,8 @@ def main() -> None:
             f"{h_err[0]:+.2f}, {h_err[1]:+.2f}, {h_err[2]:+.2f} (sigma {res.hard_iron_sigma_ut[0]:.2f}, "
             f"{res.hard_iron_sigma_ut[1]:.2f}, {res.hard_iron_sigma_ut[2]:.2f})")
         print(f"| {name} | {rms[0]:.3f} / {rms[1]:.3f} / {rms[2]:.3f} | {mx[0]:.2f} / {mx[1]:.2f} / {mx[2]:.2f} "
-              f"| {cov[0]:.0f} / {cov[1]:.0f} / {cov[2]:.0f} % | {b_rms:.1f} | {h_cell} | {elapsed:.1f} s |")
+              f"| {cov[0]:.0f} / {cov[1]:.0f} / {cov[2]:.0f} % | {cov1[0]:.0f} / {cov1[1]:.0f} / {cov1[2]:.0f} % "
+              f"| {b_rms:.1f} | {h_cell} | {elapsed:.1f} s |")
 
 
 if __name__ == "__main__":

@@ -70,6 +70,7 @@ from ahrsref.smoother.solve import (
     marginals,
     optimize_lm,
 )
+from ahrsref.smoother.uncertainty import widen_sigma
 from ahrsref.smoother.windows import WindowAverages, window_averages, window_rotation_mean
 
 __all__ = ["SmootherResult", "smooth_attitude", "solve_attitude_part"]
@@ -210,7 +211,7 @@ def attitude_result(setup: PartSetup, solved: Solved, params: SmootherParams) ->
     cov = marginal_blocks(marg, [X(k) for k in range(kf.size)], 0, 3, "smooth: sigma")
     bias_sig_kf = marginal_sigmas(marg, [B(i) for i in range(setup.n_nodes)], 0, 3)[setup.node]
     corr = solved.corrections
-    return SmootherResult(
+    result = SmootherResult(
         t_s=s.t_s, q_nb_wxyz=dense_attitude(q_kf, solved.omega, s.dt_s, kf, s.t_s, bias_kf),
         sigma_rpy_rad=interp_columns(s.t_s, setup.t_kf, rpy_sigma(q_kf, cov)),
         gyro_bias_rad_s=bias_kf[keyframe_owner(kf, s.n, kf.size - 2)],
@@ -222,6 +223,8 @@ def attitude_result(setup: PartSetup, solved: Solved, params: SmootherParams) ->
         lever_arm_m=corr.lever_arm_m, gyro_noise_rad_s_rthz=setup.gyro_noise_rad_s_rthz,
         gyro_noise_measured_rad_s_rthz=setup.gyro_noise_measured_rad_s_rthz, bias0_source=setup.bias0_source,
         mag_states=setup.mag_states)
+    assert s.mag_b_ut is not None
+    return widen_sigma(result, s, specific_force(s, solved.omega, corr), s.mag_b_ut - hard_iron, params)
 
 
 def part_setup(run: Run, params: SmootherParams, calibration: Calibration,

@@ -57,6 +57,7 @@ from ahrsref.smoother.parts import smooth_in_parts
 from ahrsref.smoother.result import SmootherResult, interp_columns, rpy_sigma
 from ahrsref.smoother.setup import bias_nodes
 from ahrsref.smoother.solve import lm_params, marginal_blocks, marginal_sigmas, marginals, optimize_lm
+from ahrsref.smoother.uncertainty import widen_sigma
 from ahrsref.smoother.windows import window_averages
 from ahrsref.timeseries import RestThresholds, rest_mask
 
@@ -250,7 +251,7 @@ def solve_nav_part(run: Run, params: SmootherParams, calibration: Calibration,
     marg = marginals(graph, values, _nav_weak_priors(values, n_kf, inp.n_nodes, params), s.name)
     cov = marginal_blocks(marg, [X(k) for k in range(n_kf)], 0, 3, "smooth: nav sigma")  # Pose3: rotation first
     bias_sig = marginal_sigmas(marg, [B(i) for i in range(inp.n_nodes)], 3, 6)[inp.node]
-    return SmootherResult(
+    result = SmootherResult(
         t_s=s.t_s, q_nb_wxyz=dense_attitude(q_kf, s.omega_b_rad_s, s.dt_s, kf, s.t_s, bias_g),
         sigma_rpy_rad=interp_columns(s.t_s, inp.t_kf, rpy_sigma(q_kf, cov)),
         gyro_bias_rad_s=bias_g[keyframe_owner(kf, s.n, n_kf - 2)],
@@ -262,6 +263,7 @@ def solve_nav_part(run: Run, params: SmootherParams, calibration: Calibration,
         gyro_noise_rad_s_rthz=first.gyro_noise_rad_s_rthz,
         gyro_noise_measured_rad_s_rthz=first.gyro_noise_measured_rad_s_rthz, bias0_source=first.bias0_source,
         mag_states=first.mag_states)
+    return widen_sigma(result, s, _gravity_force(inp), inp.mag_b_ut, params)
 
 
 def smooth_nav(run: Run, params: SmootherParams | None = None,

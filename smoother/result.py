@@ -43,6 +43,8 @@ class SmootherResult:
         bias0_source: where the first part's initial bias came from (calibration,
             rest, previous window, zero); mag_states: whether the hard iron and the
             field were graph states (the longest part's decision).
+        sigma_marginal_rpy_rad: (N, 3) the graph's marginal sigma alone, before the run's
+            evidence widened it (`ahrsref.smoother.uncertainty`); None when it was not widened.
     """
 
     t_s: np.ndarray
@@ -65,6 +67,7 @@ class SmootherResult:
     gyro_noise_measured_rad_s_rthz: float = float("nan")
     bias0_source: str = "zero"
     mag_states: bool = False
+    sigma_marginal_rpy_rad: np.ndarray | None = None
 
     def table(self) -> Any:
         """The ``attitude/smoothed`` table (with bias columns ``bias_gx..`` [rad/s])."""
@@ -127,6 +130,10 @@ def concat(parts: list[tuple[SmootherResult, int, int]], t: np.ndarray) -> Smoot
         initial_error=sum(r.initial_error for r, _, _ in parts),
         final_error=sum(r.final_error for r, _, _ in parts),
         speed_source=next((r.speed_source for r, _, _ in parts if r.speed_source != "none"), "none"))
+    if any(r.sigma_marginal_rpy_rad is not None for r, _, _ in parts):
+        out.sigma_marginal_rpy_rad = np.concatenate([
+            (r.sigma_marginal_rpy_rad if r.sigma_marginal_rpy_rad is not None else r.sigma_rpy_rad)[a:b]
+            for r, a, b in parts])
     longest = max(parts, key=lambda p: p[2] - p[1])[0]
     out.hard_iron_ut, out.field_n_ut = longest.hard_iron_ut, longest.field_n_ut
     out.hard_iron_sigma_ut = longest.hard_iron_sigma_ut

@@ -1,0 +1,106 @@
+"""The sigma a run's own evidence supports: local residual floors on top of the marginals.
+
+The graph's marginal covariance treats every gravity and heading factor as an
+independent measurement, so it shrinks as 1 / sqrt(factors): 0.2 deg of
+heading after a minute at 10 Hz. Real errors are not independent: a field
+distorted by nearby iron, a residual soft iron, a gyro scale error, a hand's
+accelerations or an accelerometer misalignment bend the measurement for
+seconds to minutes, and the solution follows them. On BROAD's development
+trials the marginal 3-sigma band held 33 % of the heading errors and 41 % of
+the inclination errors.
+
+The evidence is in the run: after the solve, the field and the specific force
+are averaged over their windows in the solved attitude and compared with what
+the solution predicts (magnetic north rotated by the declination, and up):
+
+    e_h(t) = azimuth of mean_window(R m_b) - declination      (heading residual)
+    e_t(t) = angle between mean_window(R f_b) and up            (tilt residual)
+
+Where the solution is right these are the measurements' own errors; where it
+follows a slow disturbance they understate it. Their RMS over a centred window
+of ``evidence_window_s`` is taken as an error the factors cannot average away
+and added in quadrature to the marginal sigma:
+
+    sigma_yaw^2   = marginal^2 + mean_W(e_h^2)
+    sigma_roll^2  = marginal^2 + mean_W(e_t^2) / 2,   likewise pitch
+
+(the tilt residual is split evenly between roll and pitch, so the
+inclination sigma hypot(sigma_roll, sigma_pitch) gains mean_W(e_t^2)). The
+specific force is the one the gravity factors used (speed and lever-arm terms
+removed) and the field the calibrated one less the estimated hard iron; where
+no field sample is near, the heading floor holds its last value.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from ahrsref.calibration.streams import SensorStreams
+from ahrsref.geometry import quat_rotate
+from ahrsref.smoother.params import SmootherParams
+from ahrsref.smoother.result import SmootherResult
+from ahrsref.timeseries import window_mean
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    out: np.ndarray = (a + np.pi) % (2 * np.pi) - np.pi
+    return out
+
+
+def heading_residual(t: np.ndarray, q_nb: np.ndarray, mag_b: np.ndarray, covered: np.ndarray,
+                     declination_rad: float, half_s: float) -> np.ndarray:
+    """(N,) e_h [rad]: the window-averaged field's azimuth in the solved attitude less the declination
+    (NaN where no field sample is near or the field is vertical)."""
+    m_n = window_mean(quat_rotate(q_nb, mag_b), t, t, half_s)
+    e = _wrap(np.arctan2(m_n[:, 1], m_n[:, 0]) - declination_rad)
+    horizontal = np.hypot(m_n[:, 0], m_n[:, 1]) > 1e-3 * np.linalg.norm(m_n, axis=1)
+    return np.where(covered & horizontal, e, np.nan)
+
+
+def tilt_residual(t: np.ndarray, q_nb: np.ndarray, f_b: np.ndarray, half_s: float) -> np.ndarray:
+    """(N,) e_t [rad]: the angle between the window-averaged specific force in the solved attitude and up."""
+    f_n = window_mean(quat_rotate(q_nb, f_b), t, t, half_s)
+    norm = np.linalg.norm(f_n, axis=1)
+    out: np.ndarray = np.arccos(np.clip(-f_n[:, 2] / np.maximum(norm, 1e-12), -1.0, 1.0))
+    return out
+
+
+def windowed_rms(t: np.ndarray, e: np.ndarray, half_s: float) -> np.ndarray:
+    """(N,) sqrt(mean of e^2 over [t - half, t + half]), NaN samples skipped (held where none is finite)."""
+    ok = np.isfinite(e)
+    if not ok.any():
+        return np.zeros(t.size)
+    e2 = np.where(ok, e, 0.0) ** 2
+    num = window_mean(e2[:, None], t, t, half_s)[:, 0]
+    den = window_mean(ok.astype(np.float64)[:, None], t, t, half_s)[:, 0]
+    out = np.full(t.size, np.nan)
+    has = den > 0
+    out[has] = np.sqrt(num[has] / den[has])
+    # hold the last value through windows with no field (forward, then backward at the start)
+    idx = np.where(has, np.arange(t.size), 0)
+    np.maximum.accumulate(idx, out=idx)
+    out = out[idx]
+    first = int(np.argmax(has))
+    out[:first] = out[first]
+    return out
+
+
+def widen_sigma(result: SmootherResult, streams: SensorStreams, f_b: np.ndarray, mag_b: np.ndarray | None,
+                params: SmootherParams) -> SmootherResult:
+    """``result`` with its sigma widened by the run's residual floors (see the module docs);
+    unchanged when ``evidence_window_s`` is 0."""
+    if params.evidence_window_s <= 0:
+        return result
+    t, q = streams.t_s, result.q_nb_wxyz
+    half = params.evidence_window_s / 2
+    tilt = windowed_rms(t, tilt_residual(t, q, f_b, params.gravity_window_s / 2), half)
+    sig = result.sigma_rpy_rad.copy()
+    sig[:, 0] = np.sqrt(sig[:, 0] ** 2 + 0.5 * tilt**2)
+    sig[:, 1] = np.sqrt(sig[:, 1] ** 2 + 0.5 * tilt**2)
+    if mag_b is not None:
+        e_h = heading_residual(t, q, mag_b, streams.mag_covered, streams.magnetic.declination_rad,
+                               params.mag_window_s / 2)
+        sig[:, 2] = np.sqrt(sig[:, 2] ** 2 + windowed_rms(t, e_h, half) ** 2)
+    return dataclasses.replace(result, sigma_rpy_rad=sig, sigma_marginal_rpy_rad=result.sigma_rpy_rad)

@@ -1,0 +1,92 @@
+"""The sigma widened by the run's own evidence covers errors the graph's noise model leaves out.
+
+Each case injects one error source into a simulated run with the true
+calibration: a magnetic disturbance passing by, linear accelerations the
+smoother does not know (no speed source on the land-vehicle run), and a 2 %
+gyro scale error. The marginal sigma alone misses them; the widened one covers
+them without being absurdly wide.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+
+from ahrsref.datasets.sensor_model import SensorModel
+from ahrsref.datasets.simulate import simulate
+from ahrsref.geometry import quat_conjugate, quat_from_euler_zyx, quat_rotate
+from ahrsref.smoother import SmootherParams, smooth
+from ahrsref.smoother.uncertainty import heading_residual, tilt_residual, windowed_rms
+
+
+def _coverage(err_deg: np.ndarray, sigma_rad: np.ndarray, k: float = 3.0) -> np.ndarray:
+    return np.mean(np.abs(err_deg) <= k * np.degrees(sigma_rad), axis=0)
+
+
+def test_residuals_and_their_windowed_rms():
+    t = np.arange(0.0, 60.0, 0.01)
+    q = np.tile(quat_from_euler_zyx(0.4, 0.1, -0.2), (t.size, 1))
+    m_n = np.array([20.0, 0.0, 40.0])
+    m_b = quat_rotate(quat_conjugate(q), m_n)
+    f_b = quat_rotate(quat_conjugate(q), [0.0, 0.0, -9.80665])
+    covered = np.ones(t.size, dtype=bool)
+    np.testing.assert_allclose(heading_residual(t, q, m_b, covered, 0.0, 1.0), 0.0, atol=1e-12)
+    # magnetic north 5 deg east of true north: a residual of 5 deg against declination 0
+    m_rot = quat_rotate(quat_conjugate(q), quat_rotate(quat_from_euler_zyx(np.radians(5.0), 0.0, 0.0), m_n))
+    np.testing.assert_allclose(np.degrees(heading_residual(t, q, m_rot, covered, 0.0, 1.0)), 5.0, atol=1e-9)
+    np.testing.assert_allclose(tilt_residual(t, q, f_b, 1.5), 0.0, atol=1e-7)
+    e = np.where(t < 30.0, 0.02, np.nan)  # a constant residual, then no field: held
+    np.testing.assert_allclose(windowed_rms(t, e, 5.0), 0.02, atol=1e-12)
+
+
+def test_a_magnetic_disturbance_is_covered(sim, true_calibration, errors_deg):
+    s = sim("fms", 5)
+    run = copy.deepcopy(s.run)
+    t = run.t_s
+    q_true = run.attitude["truth"][["qw", "qx", "qy", "qz"]].to_numpy()
+    # 12 uT toward east around t = 60 s (a steel structure passed by), seen through the soft iron
+    bump_n = np.exp(-0.5 * ((t - 60.0) / 8.0) ** 2)[:, None] * np.array([0.0, 12.0, 0.0])
+    distortion = np.linalg.inv(np.asarray(run.meta["simulation"]["soft_iron"]))
+    run.mag[["mx", "my", "mz"]] += quat_rotate(quat_conjugate(q_true), bump_n) @ distortion.T
+    res = smooth(run, calibration=true_calibration(run))
+    span = (t > 40.0) & (t < 80.0)
+    err = errors_deg(res.q_nb_wxyz, run)[span]
+    rms_heading = float(np.sqrt(np.mean(err[:, 2] ** 2)))
+    assert rms_heading > 1.0  # the disturbance does bend the heading
+    assert _coverage(err, res.sigma_rpy_rad[span])[2] >= 0.95
+    assert _coverage(err, res.sigma_marginal_rpy_rad[span])[2] < 0.5  # the marginal alone misses it
+    assert np.degrees(np.median(res.sigma_rpy_rad[span, 2])) < 6.0 * rms_heading  # not absurdly wide
+    # away from the disturbance the heading sigma stays near the undisturbed level
+    calm = t > 140.0
+    assert np.median(res.sigma_rpy_rad[calm, 2]) < 0.2 * np.median(res.sigma_rpy_rad[span, 2])
+
+
+def test_unknown_linear_accelerations_are_covered(sim, true_calibration, errors_deg):
+    run = copy.deepcopy(sim("kinematic", 5).run)
+    run.aiding.pop("speed")
+    run.meta.pop("nominal_speed_m_s")
+    res = smooth(run, calibration=true_calibration(run), model="attitude")
+    moving = run.t_s > 10.0
+    err = errors_deg(res.q_nb_wxyz, run)[moving]
+    assert np.sqrt(np.mean(err[:, 1] ** 2)) > 1.0  # pitch bent by the accelerations
+    assert (_coverage(err, res.sigma_rpy_rad[moving])[:2] >= 0.95).all()
+    assert _coverage(err, res.sigma_marginal_rpy_rad[moving])[1] < 0.5
+
+
+def test_a_mis_scaled_gyro_is_covered(true_calibration, errors_deg):
+    scale = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.02))
+    run = simulate("kinematic", seed=5, sensor=SensorModel(gyro_scale_misalignment=scale)).run
+    res = smooth(run, calibration=true_calibration(run))
+    moving = run.t_s > 10.0
+    err = errors_deg(res.q_nb_wxyz, run)[moving]
+    assert _coverage(err, res.sigma_rpy_rad[moving])[2] >= 0.95
+    assert _coverage(err, res.sigma_marginal_rpy_rad[moving])[2] < 0.9
+
+
+@pytest.mark.parametrize("window_s", [0.0])
+def test_evidence_off_keeps_the_marginals(sim, true_calibration, window_s: float):
+    run = sim("fms", 5, 60.0).run
+    res = smooth(run, SmootherParams(evidence_window_s=window_s), true_calibration(run))
+    assert res.sigma_marginal_rpy_rad is None and np.isfinite(res.sigma_rpy_rad).all()
