@@ -30,8 +30,8 @@ def main() -> None:
     seed = args.seed
     set_quiet(True)
     print(f"calibration: {args.calibration}\n")
-    print("| profile | RMS roll / pitch / heading [deg] | max [deg] | 3-sigma coverage | 1-sigma coverage | bias err [deg/h] "
-          "| hard iron est - true [uT] | time |")
+    print("| profile | RMS roll / pitch / heading [deg] | max [deg] | 3-sigma coverage | 1-sigma coverage "
+          "| bias err [deg/h] | hard iron est - true [uT] | time |")
     print("|---|---|---|---|---|---|---|---|")
     for prof, cond in (("fms", "I"), ("fms", "II"), ("static", "I"), ("kinematic", "I")):
         sim = simulate(prof, seed=seed, condition=cond)

@@ -13,6 +13,7 @@ import html
 import json
 import shutil
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -47,10 +48,16 @@ def text_table(res: ScoreResult) -> str:
     cert = res.details.get("reference_certifies")
     if cert is not None and not cert["certifies"]:
         sh = cert["share"]
-        out.append(f"note: the reference is not good enough to certify the spec everywhere (3 sigma below a third "
-                   f"of the limit on {100 * sh['roll']:.0f} / {100 * sh['pitch']:.0f} / {100 * sh['heading']:.0f} % "
+        out.append(f"note: the reference cannot certify {certify_axes(cert)} (3 sigma below a third of the "
+                   f"limit on {100 * sh['roll']:.0f} / {100 * sh['pitch']:.0f} / {100 * sh['heading']:.0f} % "
                    "of samples, roll / pitch / heading)")
     return "\n".join(out)
+
+
+def certify_axes(cert: dict[str, Any]) -> str:
+    """The axes a reference cannot certify, in words ("heading", "roll and pitch", ...)."""
+    bad = [k for k in ("roll", "pitch", "heading") if cert["share"][k] < cert["required_share"]]
+    return " and ".join(bad) if len(bad) < 3 else "roll, pitch and heading"
 
 
 def _markdown(res: ScoreResult, plots: list[Path], extra: list[str]) -> str:
@@ -67,7 +74,7 @@ def _markdown(res: ScoreResult, plots: list[Path], extra: list[str]) -> str:
     if cert is not None:
         sh = cert["share"]
         verdict = "it can certify the spec" if cert["certifies"] else \
-            "**it is not good enough to certify the spec** on all of the run"
+            f"**it cannot certify {certify_axes(cert)}**: a score on that axis may hide errors the reference shares"
         lines.append(f"- reference sigma: 3 sigma below a third of the limit on {100 * sh['roll']:.1f} / "
                      f"{100 * sh['pitch']:.1f} / {100 * sh['heading']:.1f} % of samples (roll / pitch / heading): "
                      f"{verdict}")
