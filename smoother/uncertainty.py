@@ -29,6 +29,15 @@ inclination sigma hypot(sigma_roll, sigma_pitch) gains mean_W(e_t^2)). The
 specific force is the one the gravity factors used (speed and lever-arm terms
 removed) and the field the calibrated one less the estimated hard iron; where
 no field sample is near, the heading floor holds its last value.
+
+Measured alternatives (BROAD development trials, Rasteiro 150 mm/s): weighting
+the residuals by the factors' own robust kernels (Cauchy for the field, Huber
+for gravity), so that a rejected measurement does not widen the sigma, made
+the sigma sharper where the field is disturbed throughout (trial 32: median
+heading sigma 5 deg instead of 55) but left BROAD trial 01, whose slow field
+error the solution follows, at 71 % within 3 sigma; adding the field's
+deviation from the run's norm and dip made it too wide (94 % of BROAD
+headings within 1 sigma).
 """
 
 from __future__ import annotations
