@@ -16,7 +16,9 @@ optimisers, see ../shared/GTSAM_NOTES.md):
   averaged over a centred window after rotating every sample into keyframe k's
   body frame with the gyro; Huber kernel; its sigma grows with the window's
   mean | |f| - g | and mean |omega| (the offline G-slave).
-* heading: the same factor on the *horizontal* part of the window-averaged
+* heading: (with a magnetometer; without one the heading is relative, carried by
+  the gyro from a yaw prior on the first keyframe: `ahrsref.smoother.heading`)
+  the same factor on the *horizontal* part of the window-averaged
   field (the field with its component along the estimated down direction
   removed) against magnetic north rotated by the declination; Cauchy kernel.
   Projecting out the vertical part keeps field errors out of roll and pitch
@@ -54,6 +56,7 @@ from ahrsref.calibration.streams import prepare_streams
 from ahrsref.datasets.run import Run
 from ahrsref.geometry import matrix_to_quat
 from ahrsref.smoother import graph as gf
+from ahrsref.smoother.heading import HEADING_MAGNETIC, HEADING_RELATIVE, HeadingStart, gauge_rotation, yaw_prior_rot3
 from ahrsref.smoother.initial import attitude_values, initial_rotations
 from ahrsref.smoother.integration import dead_reckoning, dense_attitude, keyframe_owner
 from ahrsref.smoother.keys import FIELD, HARD_IRON, B, X
@@ -108,20 +111,23 @@ def build_round(setup: PartSetup, omega: np.ndarray, corr: Corrections, joint: b
                 params: SmootherParams) -> RoundGraphs:
     """Window averages in the round's frame, then the graph of every factor family."""
     s = setup.streams
-    assert s.mag_b_ut is not None
     frame = corr.frame or dead_reckoning(omega, s.dt_s, setup.kf, setup.bias0_rad_s)
     if corr.frame is None:
         half_g, half_m = params.gravity_window_s / 2, params.mag_window_s / 2
     else:
         half_g, half_m = params.refined_gravity_window_s / 2, params.refined_mag_window_s / 2
-    win = window_averages(s.t_s, setup.t_kf, frame, specific_force(s, omega, corr), s.mag_b_ut - corr.hard_iron_ut,
-                          omega, half_g, half_m, params)
+    # no field (relative heading): zeros, and no keyframe is covered, so no heading factor
+    mag_b = s.mag_b_ut - corr.hard_iron_ut if s.mag_b_ut is not None else np.zeros((s.n, 3))
+    win = window_averages(s.t_s, setup.t_kf, frame, specific_force(s, omega, corr), mag_b, omega, half_g, half_m,
+                          params)
     graph = gtsam.NonlinearFactorGraph()
-    gf.add_bias_prior(graph, setup.bias0_rad_s, params)
+    gf.add_bias_prior(graph, setup.bias0_rad_s, params, setup.bias0_sigma_rad_s if setup.relative_heading else None)
     gf.add_gyro_factors(graph, omega, s.dt_s, s.t_s, setup.kf, setup.node, setup.bias0_rad_s,
                         setup.gyro_noise_rad_s_rthz, params)
     gf.add_bias_walk(graph, setup.t_node, params)
     gf.add_gravity_factors(graph, win, kernels)
+    if setup.relative_heading:  # the heading gauge: a prior on the first keyframe's yaw only
+        graph.add(yaw_prior_rot3(X(0), *gauge_rotation(-win.f_b[0], setup.heading_start)))
     use = gf.heading_keyframes(win, s.mag_covered[setup.kf])
     out = RoundGraphs(graph=graph, win=win)
     if joint:  # the same gyro and gravity factors, shared, with the magnetometer-state factors
@@ -148,7 +154,7 @@ def solve_rounds(setup: PartSetup, params: SmootherParams) -> Solved:
     s = setup.streams
     kernels, lm = gf.Kernels.of(params), lm_params(params.max_iterations, params.relative_error_tol)
     corr = Corrections.start(s, params)
-    actions = schedule(params)
+    actions = [a for a in schedule(params) if a != "hard_iron" or not setup.relative_heading]
     values: Any = None
     iterations, initial_error = 0, float("nan")
     for rnd in range(len(actions) + 1):
@@ -157,7 +163,8 @@ def solve_rounds(setup: PartSetup, params: SmootherParams) -> Solved:
         rg = build_round(setup, omega, corr, setup.mag_states and last, kernels, params)
         if values is None:
             r_init = initial_rotations(omega, s.dt_s, setup.kf, setup.bias0_rad_s, rg.win,
-                                       s.magnetic.declination_rad, params)
+                                       s.magnetic.declination_rad, params, setup.relative_heading,
+                                       setup.heading_start)
             values = attitude_values(r_init, setup.bias0_rad_s, setup.n_nodes)
             initial_error = float(rg.graph.error(values))
         if rg.joint is None:
@@ -217,24 +224,25 @@ def attitude_result(setup: PartSetup, solved: Solved, params: SmootherParams) ->
         gyro_bias_sigma_rad_s=interp_columns(s.t_s, setup.t_kf, bias_sig_kf),
         keyframe_t_s=setup.t_kf, iterations=solved.iterations, initial_error=solved.initial_error,
         final_error=solved.final_error, speed_source=s.speed.source if s.speed is not None else "none",
-        hard_iron_ut=hard_iron if params.hard_iron_rounds or setup.mag_states else np.full(3, np.nan),
+        hard_iron_ut=(hard_iron if (params.hard_iron_rounds and not setup.relative_heading) or setup.mag_states
+                      else np.full(3, np.nan)),
         hard_iron_sigma_ut=hard_iron_sigma, field_n_ut=field_n, gyro_matrix=corr.gyro_matrix,
         lever_arm_m=corr.lever_arm_m, gyro_noise_rad_s_rthz=setup.gyro_noise_rad_s_rthz,
         gyro_noise_measured_rad_s_rthz=setup.gyro_noise_measured_rad_s_rthz, bias0_source=setup.bias0_source,
-        mag_states=setup.mag_states)
+        mag_states=setup.mag_states, heading_reference=HEADING_RELATIVE if setup.relative_heading else HEADING_MAGNETIC)
 
 
-def part_setup(run: Run, params: SmootherParams, calibration: Calibration,
-               bias_start: np.ndarray | None) -> PartSetup:
+def part_setup(run: Run, params: SmootherParams, calibration: Calibration, bias_start: np.ndarray | None,
+               heading_start: HeadingStart | None = None) -> PartSetup:
     """The prepared streams and the setup of one part of ``run``."""
     streams = prepare_streams(run, calibration, use_speed=params.use_speed)
-    return prepare_part(streams, params, bias_start, run.meta.get("magnetometer_calibrated") is True)
+    return prepare_part(streams, params, bias_start, run.meta.get("magnetometer_calibrated") is True, heading_start)
 
 
-def solve_attitude_part(run: Run, params: SmootherParams, calibration: Calibration,
-                        bias_start: np.ndarray | None) -> SmootherResult:
+def solve_attitude_part(run: Run, params: SmootherParams, calibration: Calibration, bias_start: np.ndarray | None,
+                        heading_start: HeadingStart | None = None) -> SmootherResult:
     """Smooth one gap-free part (or window) of a run: setup -> rounds -> result."""
-    setup = part_setup(run, params, calibration, bias_start)
+    setup = part_setup(run, params, calibration, bias_start, heading_start)
     return attitude_result(setup, solve_rounds(setup, params), params)
 
 

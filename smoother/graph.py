@@ -74,8 +74,10 @@ def robust_isotropic(kernel: Any, dim: int, sigma: float) -> Any:
     return gtsam.noiseModel.Robust.Create(kernel, gtsam.noiseModel.Isotropic.Sigma(dim, sigma))
 
 
-def add_bias_prior(graph: Any, bias0: np.ndarray, params: SmootherParams) -> None:
-    graph.add(gtsam.PriorFactorVector(B(0), bias0, gtsam.noiseModel.Isotropic.Sigma(3, params.bias_prior_rad_s)))
+def add_bias_prior(graph: Any, bias0: np.ndarray, params: SmootherParams, sigma_rad_s: float | None = None) -> None:
+    """The first bias state's prior: sigma ``sigma_rad_s`` (default ``bias_prior_rad_s``)."""
+    sigma = params.bias_prior_rad_s if sigma_rad_s is None else sigma_rad_s
+    graph.add(gtsam.PriorFactorVector(B(0), bias0, gtsam.noiseModel.Isotropic.Sigma(3, sigma)))
 
 
 def add_gyro_factors(graph: Any, omega: np.ndarray, dt: np.ndarray, t: np.ndarray, kf: np.ndarray,
@@ -172,11 +174,14 @@ def add_imu_factors(graph: Any, f_int: np.ndarray, omega: np.ndarray, dt: np.nda
         graph.add(gtsam.ImuFactor(X(k), V(k), X(k + 1), V(k + 1), B(int(node[k])), pim))
 
 
-def add_nav_bias(graph: Any, bias_hat: Any, t_node: np.ndarray, params: SmootherParams) -> None:
-    """Prior on B(0) (accelerometer, gyro) and the random walk between bias states."""
+def add_nav_bias(graph: Any, bias_hat: Any, t_node: np.ndarray, params: SmootherParams,
+                 gyro_prior_rad_s: float | None = None) -> None:
+    """Prior on B(0) (accelerometer, gyro: ``gyro_prior_rad_s``, default ``bias_prior_rad_s``)
+    and the random walk between bias states."""
+    gyro_sigma = params.bias_prior_rad_s if gyro_prior_rad_s is None else gyro_prior_rad_s
     graph.add(gtsam.PriorFactorConstantBias(
         B(0), bias_hat, gtsam.noiseModel.Diagonal.Sigmas(
-            np.r_[[params.nav_accel_bias_prior_m_s2] * 3, [params.bias_prior_rad_s] * 3])))
+            np.r_[[params.nav_accel_bias_prior_m_s2] * 3, [gyro_sigma] * 3])))
     for i in range(t_node.size - 1):
         s = math.sqrt(float(t_node[i + 1] - t_node[i]))
         graph.add(gtsam.BetweenFactorConstantBias(

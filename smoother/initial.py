@@ -6,6 +6,10 @@ follows the gyro and pulls toward it by ``init_gain`` of the difference (a
 tenth of that beyond ``init_gate_deg``). TRIAD alone starts the robust heading
 factors on disturbed fields (BROAD trial 32 then settled 90 deg off); the gyro
 alone drifts over a long log and LM then needs ~80 iterations.
+
+Without a field (``relative``) TRIAD takes the gyro's own north as its field
+(`ahrsref.smoother.heading.gyro_level_attitudes`): the pull then corrects the
+tilt only, the heading is the gyro's from heading 0 (or the handed-over one).
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ import gtsam
 import numpy as np
 
 from ahrsref.geometry import matrix_to_quat, quat_conjugate, quat_multiply, quat_to_matrix, triad
+from ahrsref.smoother.heading import HeadingStart, gyro_level_attitudes
 from ahrsref.smoother.integration import dead_reckoning
 from ahrsref.smoother.keys import B, X
 from ahrsref.smoother.params import SmootherParams
@@ -24,11 +29,15 @@ from ahrsref.smoother.windows import WindowAverages
 
 
 def initial_rotations(omega: np.ndarray, dt: np.ndarray, kf: np.ndarray, bias0: np.ndarray, win: WindowAverages,
-                      declination_rad: float, params: SmootherParams) -> np.ndarray:
-    """(K, 3, 3) R_nb at the keyframes (see the module docs)."""
+                      declination_rad: float, params: SmootherParams, relative: bool = False,
+                      start: HeadingStart | None = None) -> np.ndarray:
+    """(K, 3, 3) R_nb at the keyframes (see the module docs; ``start``: a handed-over relative heading)."""
     _, q_dr_kf = dead_reckoning(omega, dt, kf, bias0)
     steps = quat_multiply(quat_conjugate(q_dr_kf[:-1]), q_dr_kf[1:])
-    q_triad = matrix_to_quat(triad(-win.f_b, win.mag_b, declination_rad))
+    if relative:
+        q_triad = gyro_level_attitudes(-win.f_b, q_dr_kf, start)
+    else:
+        q_triad = matrix_to_quat(triad(-win.f_b, win.mag_b, declination_rad))
     out: np.ndarray = quat_to_matrix(complementary(q_triad, steps, params.init_gain,
                                                    math.radians(params.init_gate_deg)))
     return out

@@ -30,6 +30,10 @@ solution gives the initial rotations and gyro bias. Graph (built-in factors only
   by 0.28 deg).
 * heading and weak gravity factors: ``MagPoseFactorPose3`` (the Pose3 form of
   ``MagFactor1``: sign-aware) on the same window averages as the attitude model.
+  Without a magnetometer (relative heading, `ahrsref.smoother.heading`) the
+  gravity factors only, and a ``PriorFactorPose3`` on ``X(0)`` fixing its yaw
+  at the attitude model's (with that model's sigma_yaw there), tilt and
+  position free; the gyro-bias prior is the attitude model's (`bias_prior_sigma`).
 
 Measured on BROAD's 14 trials (benchmarks/broad.py): a bounded-motion prior
 at every 10 Hz keyframe, or a velocity prior, over-constrains the graph (real
@@ -50,6 +54,7 @@ from ahrsref.datasets.run import Run
 from ahrsref.geometry import matrix_to_quat, quat_to_matrix
 from ahrsref.smoother import graph as gf
 from ahrsref.smoother.attitude import attitude_result, part_setup, smooth_attitude, solve_rounds
+from ahrsref.smoother.heading import HEADING_RELATIVE, HeadingStart, yaw_prior_pose3
 from ahrsref.smoother.integration import dead_reckoning, dense_attitude, keyframe_owner
 from ahrsref.smoother.keys import B, V, X
 from ahrsref.smoother.params import SmootherParams
@@ -114,11 +119,12 @@ class NavInputs:
     mag_b_ut: np.ndarray
     speed_kf: np.ndarray | None
     depth_kf: np.ndarray | None
+    gyro_bias_prior_rad_s: float | None = None
 
 
-def _inputs(run: Run, streams: SensorStreams, first: SmootherResult, params: SmootherParams) -> NavInputs:
-    assert streams.mag_b_ut is not None
-    mag = streams.mag_b_ut
+def _inputs(run: Run, streams: SensorStreams, first: SmootherResult, params: SmootherParams,
+            gyro_bias_prior_rad_s: float | None = None) -> NavInputs:
+    mag = streams.mag_b_ut if streams.mag_b_ut is not None else np.zeros((streams.n, 3))  # none: no heading factor
     if np.isfinite(first.hard_iron_ut).all():
         mag = mag - first.hard_iron_ut  # the attitude model's estimate of the residual
     kf = np.searchsorted(streams.t_s, first.keyframe_t_s)
@@ -127,7 +133,8 @@ def _inputs(run: Run, streams: SensorStreams, first: SmootherResult, params: Smo
     speed = run.forward_speed(t_kf) if params.use_speed else None
     return NavInputs(streams=streams, first=first, kf=kf, t_kf=t_kf, node=node, n_nodes=n_nodes, t_node=t_node,
                      bias_g_kf=first.gyro_bias_rad_s[kf], mag_b_ut=mag,
-                     speed_kf=None if speed is None else speed.speed_m_s, depth_kf=depth_at(run, t_kf))
+                     speed_kf=None if speed is None else speed.speed_m_s, depth_kf=depth_at(run, t_kf),
+                     gyro_bias_prior_rad_s=gyro_bias_prior_rad_s)
 
 
 def _gravity_force(inp: NavInputs) -> np.ndarray:
@@ -152,7 +159,7 @@ def nav_graph(inp: NavInputs, params: SmootherParams) -> tuple[Any, np.ndarray]:
     graph = gtsam.NonlinearFactorGraph()
     gf.add_imu_factors(graph, f_int, s.omega_b_rad_s, s.dt_s, kf, inp.node, bias_hat,
                        inp.first.gyro_noise_rad_s_rthz, params)
-    gf.add_nav_bias(graph, bias_hat, inp.t_node, params)
+    gf.add_nav_bias(graph, bias_hat, inp.t_node, params, inp.gyro_bias_prior_rad_s)
     p0 = np.array([0.0, 0.0, inp.depth_kf[0] if inp.depth_kf is not None else 0.0])
     gf.add_position_origin(graph, p0)
     if inp.speed_kf is None:
@@ -168,6 +175,10 @@ def nav_graph(inp: NavInputs, params: SmootherParams) -> tuple[Any, np.ndarray]:
                           params.gravity_window_s / 2, params.mag_window_s / 2, params)
     gf.add_pose_mag_gravity(graph, win, gf.heading_keyframes(win, s.mag_covered[kf]),
                             s.magnetic.declination_rad, gf.Kernels.of(params), params)
+    if inp.first.heading_reference == HEADING_RELATIVE:  # the heading gauge: the attitude model's first yaw
+        k0 = int(kf[0])
+        pose0 = gtsam.Pose3(gtsam.Rot3(quat_to_matrix(inp.first.q_nb_wxyz[k0])), p0)
+        graph.add(yaw_prior_pose3(X(0), pose0, float(inp.first.sigma_rpy_rad[k0, 2])))
     return graph, p0
 
 
@@ -237,12 +248,12 @@ def _nav_weak_priors(values: Any, n_kf: int, n_nodes: int, params: SmootherParam
     return add
 
 
-def solve_nav_part(run: Run, params: SmootherParams, calibration: Calibration,
-                   bias_start: np.ndarray | None) -> SmootherResult:
+def solve_nav_part(run: Run, params: SmootherParams, calibration: Calibration, bias_start: np.ndarray | None,
+                   heading_start: HeadingStart | None = None) -> SmootherResult:
     """Attitude model, then the navigation model from its solution, on one part."""
-    setup = part_setup(run, params, calibration, bias_start)
+    setup = part_setup(run, params, calibration, bias_start, heading_start)
     first = attitude_result(setup, solve_rounds(setup, params), params)
-    inp = _inputs(run, setup.streams, first, params)
+    inp = _inputs(run, setup.streams, first, params, setup.bias0_sigma_rad_s if setup.relative_heading else None)
     values, graph, iterations, initial_error, final_error = solve_nav(inp, params)
     s, kf, n_kf = inp.streams, inp.kf, inp.kf.size
     q_kf = matrix_to_quat(_rotations(values, n_kf))
@@ -261,7 +272,7 @@ def solve_nav_part(run: Run, params: SmootherParams, calibration: Calibration,
         gyro_matrix=first.gyro_matrix, lever_arm_m=first.lever_arm_m, model="nav",
         gyro_noise_rad_s_rthz=first.gyro_noise_rad_s_rthz,
         gyro_noise_measured_rad_s_rthz=first.gyro_noise_measured_rad_s_rthz, bias0_source=first.bias0_source,
-        mag_states=first.mag_states)
+        mag_states=first.mag_states, heading_reference=first.heading_reference)
 
 
 def smooth_nav(run: Run, params: SmootherParams | None = None,

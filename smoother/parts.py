@@ -4,8 +4,12 @@ The run is split at time-stamp gaps longer than ``gap_split_s`` (each part is
 solved on its own: no factor bridges missing data), and parts longer than
 ``window_s`` are solved in windows overlapping by ``window_overlap_s``,
 stitched at the middle of each overlap (memory stays bounded, cost linear);
-each window starts its bias where the previous one left it. Parts too short to
-smooth are left NaN, with a warning.
+each window starts its bias where the previous one left it, and, without a
+magnetometer, its relative heading too (`ahrsref.smoother.heading.HeadingStart`:
+the previous window's attitude and sigma_yaw at the new window's first sample,
+a yaw prior there), so the heading stays continuous. Parts too short to
+smooth are left NaN, with a warning; after a gap a part starts a new relative
+heading.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ from ahrsref.calibration.model import Calibration
 from ahrsref.datasets.run import Run
 from ahrsref.errors import AhrsrefWarning, InputError
 from ahrsref.progress import progress
+from ahrsref.smoother.heading import HEADING_RELATIVE, HeadingStart
 from ahrsref.smoother.params import SmootherParams
 from ahrsref.smoother.result import SmootherResult, concat, nan_result
 
@@ -29,8 +34,9 @@ from ahrsref.smoother.result import SmootherResult, concat, nan_result
 #: stack near 120k variables (a segfault, GTSAM_NOTES pitfall 6).
 MAX_WINDOW_KEYFRAMES = 40_000
 
-#: ``solve_part(run, params, calibration, bias_start)``: one gap-free part or window.
-PartSolver = Callable[[Run, SmootherParams, Calibration, "np.ndarray | None"], SmootherResult]
+#: ``solve_part(run, params, calibration, bias_start, heading_start)``: one gap-free part or window.
+PartSolver = Callable[[Run, SmootherParams, Calibration, "np.ndarray | None", "HeadingStart | None"],
+                      SmootherResult]
 
 
 @dataclass(frozen=True)
@@ -70,29 +76,33 @@ def plan_windows(run: Run, params: SmootherParams) -> list[Window]:
 def smooth_in_parts(run: Run, params: SmootherParams, calibration: Calibration,
                     solve_part: PartSolver) -> SmootherResult:
     """Solve ``run`` window by window with ``solve_part`` and stitch the results."""
-    if run.mag is None:
-        raise InputError(f"{run.name}: no magnetometer (mag.parquet): the attitude model needs it for heading")
     t = run.t_s
     if run.duration_s < 2.0 / params.keyframe_rate_hz:
         raise InputError(f"{run.name}: {run.duration_s:.3f} s of data is too short to smooth")
     windows = plan_windows(run, params)
     parts: list[tuple[SmootherResult, int, int]] = []
     bias_prev: np.ndarray | None = None
+    heading_prev: HeadingStart | None = None
     for w, win in enumerate(progress(windows, "smooth: windows", total=len(windows), unit="window")):
         a, b, s0, e0 = win.keep_from, win.keep_to, win.solve_from, win.solve_to
         if s0 is None or e0 is None:
             warnings.warn(f"{run.name}: {t[b - 1] - t[a]:.2f} s between gaps is too short to smooth; "
                           "left NaN", AhrsrefWarning, stacklevel=2)
             parts.append((nan_result(t[a:b]), 0, b - a))
-            bias_prev = None
+            bias_prev, heading_prev = None, None
             continue
         sub_run = run if (s0, e0) == (0, t.size) else run.slice(s0, e0)
-        res = solve_part(sub_run, params, calibration, bias_prev)
+        res = solve_part(sub_run, params, calibration, bias_prev, heading_prev)
         parts.append((res, a - s0, b - s0))
         nxt = windows[w + 1] if w + 1 < len(windows) else None
-        # the next window of the same part starts inside this one: hand over the bias there
-        bias_prev = (res.gyro_bias_rad_s[min(nxt.solve_from - s0, e0 - s0 - 1)]
-                     if nxt is not None and nxt.part == win.part and nxt.solve_from is not None else None)
+        # the next window of the same part starts inside this one: hand over the bias (and a relative heading) there
+        bias_prev, heading_prev = None, None
+        if nxt is not None and nxt.part == win.part and nxt.solve_from is not None:
+            i = min(nxt.solve_from - s0, e0 - s0 - 1)
+            bias_prev = res.gyro_bias_rad_s[i]
+            if res.heading_reference == HEADING_RELATIVE:
+                heading_prev = HeadingStart(res.q_nb_wxyz[i].copy(), float(res.sigma_rpy_rad[i, 2]),
+                                            float(np.max(res.gyro_bias_sigma_rad_s[i])))
     return concat(parts, t)
 
 

@@ -43,6 +43,9 @@ class SmootherResult:
         bias0_source: where the first part's initial bias came from (calibration,
             rest, previous window, zero); mag_states: whether the hard iron and the
             field were graph states (the longest part's decision).
+        heading_reference: ``magnetic`` (the field's north, declination applied) or
+            ``relative`` (no magnetometer: the gyro's heading from a free start,
+            `ahrsref.smoother.heading`; sigma_yaw is the uncertainty relative to it).
     """
 
     t_s: np.ndarray
@@ -65,6 +68,7 @@ class SmootherResult:
     gyro_noise_measured_rad_s_rthz: float = float("nan")
     bias0_source: str = "zero"
     mag_states: bool = False
+    heading_reference: str = "magnetic"
 
     def table(self) -> Any:
         """The ``attitude/smoothed`` table (with bias columns ``bias_gx..`` [rad/s])."""
@@ -135,6 +139,8 @@ def concat(parts: list[tuple[SmootherResult, int, int]], t: np.ndarray) -> Smoot
     out.gyro_noise_rad_s_rthz = longest.gyro_noise_rad_s_rthz
     out.gyro_noise_measured_rad_s_rthz = parts[0][0].gyro_noise_measured_rad_s_rthz
     out.bias0_source, out.mag_states = parts[0][0].bias0_source, longest.mag_states
+    if any(r.heading_reference == "relative" for r, _, _ in parts):
+        out.heading_reference = "relative"
     if out.q_nb_wxyz.shape[0] != t.size:  # pragma: no cover - a bug, not a user error
         raise AssertionError("stitched result does not cover the run")
     return out

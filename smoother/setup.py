@@ -15,6 +15,11 @@
   the gyro's other errors: BROAD wanted 6x its white noise); never lowered;
 * the magnetometer-state decision (``mag_states``) and the hard-iron prior;
 * the accelerometer sign check against meta.json's dip.
+
+Without a magnetometer (``streams.mag_b_ut`` None) the part has a relative
+heading (`ahrsref.smoother.heading`): no magnetometer states, no sign check
+(it needs a field), and ``heading_start`` is the heading handed over from the
+previous window (None: a free heading, fixed at 0 at the first keyframe).
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ import numpy as np
 
 from ahrsref.calibration.streams import SensorStreams
 from ahrsref.errors import InputError
+from ahrsref.smoother.heading import HeadingStart, bias_prior_sigma
 from ahrsref.smoother.params import SmootherParams
 from ahrsref.timeseries import RestThresholds, leading_rest, rest_noise_density
 
@@ -41,7 +47,10 @@ class PartSetup:
         n_rest: samples of the starting rest (0: none).
         gyro_noise_rad_s_rthz: density used; gyro_noise_measured_rad_s_rthz: measured at rest (NaN: none).
         mag_states: hard iron and field as graph states; hard_iron_prior_ut: their prior's sigma [uT].
-        dip_measured_deg: the field's dip below the accelerometer's horizontal [deg].
+        dip_measured_deg: the field's dip below the accelerometer's horizontal [deg] (NaN: no field).
+        heading_start: the relative heading handed over from the previous window (None: none).
+        bias0_sigma_rad_s: sigma of the first bias state's prior (``bias_prior_rad_s``; with a relative
+            heading `ahrsref.smoother.heading.bias_prior_sigma`).
     """
 
     streams: SensorStreams
@@ -58,6 +67,13 @@ class PartSetup:
     mag_states: bool
     hard_iron_prior_ut: float
     dip_measured_deg: float
+    heading_start: HeadingStart | None = None
+    bias0_sigma_rad_s: float = float("nan")
+
+    @property
+    def relative_heading(self) -> bool:
+        """No magnetometer: the heading is the gyro's, relative to the first keyframe's."""
+        return self.streams.mag_b_ut is None
 
 
 def keyframes(n: int, fs_hz: float, rate_hz: float) -> np.ndarray:
@@ -128,9 +144,10 @@ def use_mag_states(params: SmootherParams, streams: SensorStreams, meta_calibrat
 
 
 def prepare_part(streams: SensorStreams, params: SmootherParams, bias_start: np.ndarray | None,
-                 meta_calibrated: bool) -> PartSetup:
+                 meta_calibrated: bool, heading_start: HeadingStart | None = None) -> PartSetup:
     """The part's `PartSetup` (see the module docs)."""
-    dip = check_accelerometer_sign(streams)
+    has_field = streams.mag_b_ut is not None
+    dip = check_accelerometer_sign(streams) if has_field else float("nan")
     t, fs = streams.t_s, streams.sample_rate_hz
     n_rest = leading_rest(t, streams.omega_b_rad_s, streams.f_b_m_s2, start_rest(params))
     bias0, source = _initial_bias(streams, n_rest, bias_start)
@@ -140,9 +157,12 @@ def prepare_part(streams: SensorStreams, params: SmootherParams, bias_start: np.
     t_kf = t[kf]
     node, n_nodes, t_node = bias_nodes(t_kf, params.bias_interval_s)
     calibrated = streams.calibration.mag_calibrated
+    start = heading_start if not has_field else None
+    sigma_b0 = params.bias_prior_rad_s if has_field else bias_prior_sigma(
+        params.bias_prior_rad_s, source, float(t[n_rest - 1] - t[0]) if n_rest else 0.0, noise, start)
     return PartSetup(
         streams=streams, kf=kf, t_kf=t_kf, node=node, n_nodes=n_nodes, t_node=t_node, bias0_rad_s=bias0,
         bias0_source=source, n_rest=n_rest, gyro_noise_rad_s_rthz=noise, gyro_noise_measured_rad_s_rthz=measured,
-        mag_states=use_mag_states(params, streams, meta_calibrated),
+        mag_states=has_field and use_mag_states(params, streams, meta_calibrated),
         hard_iron_prior_ut=params.hard_iron_prior_ut if calibrated else params.hard_iron_prior_uncalibrated_ut,
-        dip_measured_deg=dip)
+        dip_measured_deg=dip, heading_start=start, bias0_sigma_rad_s=sigma_b0)
