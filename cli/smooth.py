@@ -34,18 +34,26 @@ def _mag_line(result: Any) -> str:
             f"{np.linalg.norm(f):.1f} uT, dip {dip:.1f} deg\n")
 
 
+def _heading_line(reference: str) -> str:
+    if reference != "relative":
+        return ""
+    return ("smooth: heading relative: no magnetometer, the gyro's heading from 0 at the start (sigma_yaw is "
+            "relative to it); meta.json smoothed_heading = relative, score aligns it\n")
+
+
 def summary(done: Any) -> str:
     """The lines ``smooth`` prints for a `SmoothRunResult`."""
     result, out = done.result, done.path
     cal = str(done.calibration_path) if done.calibration_path is not None else "none"
     bias_deg_h = np.degrees(np.nanmean(result.gyro_bias_rad_s, axis=0)) * 3600
     sig = np.degrees(np.nanmedian(result.sigma_rpy_rad, axis=0))
-    return (f"smooth: {result.model} model, {result.keyframe_t_s.size} keyframes, {result.iterations} iterations, "
-            "graph error "
+    return (f"smooth: {result.model} model, heading {result.heading_reference}, {result.keyframe_t_s.size} "
+            f"keyframes, {result.iterations} iterations, graph error "
             f"{result.initial_error:.4g} -> {result.final_error:.4g}\n"
             f"smooth: mean gyro bias ({bias_deg_h[0]:.1f}, {bias_deg_h[1]:.1f}, {bias_deg_h[2]:.1f}) deg/h; "
             f"median sigma roll/pitch/yaw {sig[0]:.3f} / {sig[1]:.3f} / {sig[2]:.3f} deg; "
             f"speed: {result.speed_source}; calibration: {cal}\n"
+            + _heading_line(result.heading_reference) +
             f"smooth: gyro density used {result.gyro_noise_rad_s_rthz:.3g} rad/s/sqrt(Hz) (white noise at the "
             f"starting rest: {result.gyro_noise_measured_rad_s_rthz:.3g})\n"
             + _mag_line(result) + f"smooth: wrote {out}")

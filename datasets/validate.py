@@ -256,6 +256,9 @@ BODY_FRAMES = ("FRD", "FLU", "sensor")
 #: meta.json ``gyro_sample_covers``: the interval a gyro sample describes,
 #: [t_k, t_k+1] (the default) or [t_k-1, t_k].
 GYRO_SAMPLE_COVERS = ("next_interval", "previous_interval")
+#: meta.json ``smoothed_heading`` (written by ``ahrsref smooth``): what attitude/smoothed's
+#: heading is referred to: the magnetic field's north, or relative (no magnetometer: the gyro's).
+SMOOTHED_HEADINGS = ("magnetic", "relative")
 
 
 def validate_meta(meta: Any, source: str) -> dict[str, Any]:
@@ -280,6 +283,9 @@ def validate_meta(meta: Any, source: str) -> dict[str, Any]:
     mag_cal = meta.get("magnetometer_calibrated", False)
     if not isinstance(mag_cal, bool):
         raise InputError(f"{source}: magnetometer_calibrated {mag_cal!r}, expected true or false")
+    heading = meta.get("smoothed_heading", "magnetic")
+    if heading not in SMOOTHED_HEADINGS:
+        raise InputError(f"{source}: smoothed_heading {heading!r}, expected one of {', '.join(SMOOTHED_HEADINGS)}")
     out = dict(meta)
     out.setdefault("name", "run")
     out["nav_frame"] = nav

@@ -21,6 +21,12 @@ Besides DESIGN.md's metrics (``metrics_json``), ``details_json`` holds:
   ``diverging`` when the fitted change over the run exceeds a third of the
   limit).
 
+A heading that is relative (meta.json ``smoothed_heading = relative`` for the
+table named ``smoothed``: a run smoothed without a magnetometer, its heading
+the gyro's from a free start) has no north to score against: heading
+alignment is then required, and applied when not asked for, with a one-line
+warning and a note in the report.
+
 Spec: pass when roll and pitch stay below ``roll_pitch_limit_deg`` and heading
 below ``heading_limit_deg`` on every scored sample (max_abs: the seed paper's
 FMS test draws the bound as a limit, not an average); the RMS verdict is in
@@ -149,11 +155,16 @@ def _imu_rest(run: Run, t: np.ndarray) -> np.ndarray:
     return out
 
 
+def relative_heading_tables(run: Run, names: tuple[str, ...]) -> list[str]:
+    """Those of ``names`` whose heading is relative (``smoothed`` with meta.json ``smoothed_heading = relative``)."""
+    return [n for n in names if n == "smoothed" and run.meta.get("smoothed_heading") == "relative"]
+
+
 def score(run: Run, estimate: str, reference: str, align: set[str] | None = None,
           roll_pitch_limit_deg: float = 1.0, heading_limit_deg: float = 3.0) -> ScoreResult:
     """Score ``estimate`` against ``reference`` (attitude table names of ``run``): `score_tracks`."""
     return score_tracks(run, track(run, estimate), track(run, reference), align, roll_pitch_limit_deg,
-                        heading_limit_deg)
+                        heading_limit_deg, relative_heading=relative_heading_tables(run, (estimate, reference)))
 
 
 def _check_tracks(run: Run, est: Track, ref: Track) -> tuple[np.ndarray, np.ndarray]:
@@ -192,13 +203,23 @@ def _reference_at(alignment: al.Alignment, t_e: np.ndarray, ref: Track,
 
 
 def score_tracks(run: Run, estimate: Track, reference: Track, align: set[str] | None = None,
-                 roll_pitch_limit_deg: float = 1.0, heading_limit_deg: float = 3.0) -> ScoreResult:
+                 roll_pitch_limit_deg: float = 1.0, heading_limit_deg: float = 3.0,
+                 relative_heading: list[str] | None = None) -> ScoreResult:
     """Score ``estimate`` against ``reference``; ``run`` gives the rest detector's data (imu, speed
-    aiding) and the ``scored`` mask (its attitude tables are not read)."""
+    aiding) and the ``scored`` mask (its attitude tables are not read). ``relative_heading``: the
+    names of the two whose heading is relative (heading alignment is then applied)."""
     what = set(align or ())
     bad = what - {"time", "mount", "heading"}
     if bad:
         raise InputError(f"--align {','.join(sorted(bad))}: expected any of time, mount, heading")
+    note = None
+    if relative_heading:
+        which = " and ".join(f"attitude/{n}" for n in relative_heading)
+        note = (f"{which} has a relative heading (meta.json smoothed_heading = relative: no magnetometer); "
+                "heading alignment is required and was applied")
+        if "heading" not in what:
+            what.add("heading")
+            warnings.warn(f"{run.name}: {note} (--align heading)", AhrsrefWarning, stacklevel=3)
     ok_e, ok_r = _check_tracks(run, estimate, reference)
     t_e, q_e = estimate.t_s, estimate.q_nb_wxyz
     t_r, q_r = reference.t_s, reference.q_nb_wxyz
@@ -224,6 +245,9 @@ def score_tracks(run: Run, estimate: Track, reference: Track, align: set[str] | 
     res.segments = {name: {"samples": int((m & mask).sum()), "errors_deg": all_stats(err, m & mask)}
                     for name, m in seg.items()}
     _paper_sections(res, seg["rest"])
+    if note is not None:
+        res.details["notes"].insert(0, note)
+        res.details["relative_heading"] = list(relative_heading or ())
     return res
 
 

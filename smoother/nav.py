@@ -258,7 +258,12 @@ def solve_nav_part(run: Run, params: SmootherParams, calibration: Calibration, b
     s, kf, n_kf = inp.streams, inp.kf, inp.kf.size
     q_kf = matrix_to_quat(_rotations(values, n_kf))
     bias_g = np.stack([values.atConstantBias(B(i)).gyroscope() for i in range(inp.n_nodes)])[inp.node]
-    marg = marginals(graph, values, _nav_weak_priors(values, n_kf, inp.n_nodes, params), s.name)
+    weak = _nav_weak_priors(values, n_kf, inp.n_nodes, params)
+    if first.heading_reference == HEADING_RELATIVE:
+        # without a heading the last bias states' marginals were indeterminate (fms 60 s): weak priors at once
+        graph = gtsam.NonlinearFactorGraph(graph)
+        weak(graph)
+    marg = marginals(graph, values, weak, s.name)
     cov = marginal_blocks(marg, [X(k) for k in range(n_kf)], 0, 3, "smooth: nav sigma")  # Pose3: rotation first
     bias_sig = marginal_sigmas(marg, [B(i) for i in range(inp.n_nodes)], 3, 6)[inp.node]
     return SmootherResult(

@@ -71,3 +71,18 @@ def test_infinite_limit_and_outputs_that_would_hide_data(sim, tmp_path: Path, ca
     assert main(["--quiet", "score", str(tmp_path / "r"), "--estimate", "ekf", "--reference", "truth",
                  "--out", str(tmp_path / "afile")]) == 2
     assert (tmp_path / "afile").read_text() == "x"
+
+
+def test_relative_smoothed_heading_is_aligned_with_a_warning(sim, tmp_path: Path, capsys):
+    d = write_run(sim("fms", 3, ekf=True).run, tmp_path / "run")  # 180 s: see test_six_axis.py on 60-80 s
+    (d / "mag.parquet").unlink()
+    assert main(["--quiet", "smooth", str(d)]) == 0
+    capsys.readouterr()
+    assert main(["--quiet", "score", str(d), "--estimate", "ekf", "--reference", "smoothed",
+                 "--out", str(tmp_path / "out")]) == 0
+    err = capsys.readouterr().err
+    assert "relative heading" in err and "heading alignment is required and was applied" in err
+    m = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert abs(m["alignment"]["heading_offset_deg"]) > 1.0  # the sim's true heading is not 0 at the start
+    assert m["errors_deg"]["heading"]["rms"] < 1.0
+    assert "relative heading" in (tmp_path / "out" / "report.md").read_text()

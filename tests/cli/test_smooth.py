@@ -30,7 +30,6 @@ def test_cli_smooth_writes_smoothed_and_uses_run_calibration(sim, true_calibrati
 @pytest.mark.parametrize(
     ("setup", "match"),
     [
-        (lambda d: (d / "mag.parquet").unlink(), "no magnetometer"),
         (lambda d: (d / "calibration.json").write_text('{"mag": {"hard_iron_uT": [1, 2]}}'),
          r"mag.hard_iron_uT must be finite numbers of shape \(3,\)"),
         (lambda d: (d / "calibration.json").write_text("{oops"), "calibration.json: not valid JSON"),
@@ -45,6 +44,23 @@ def test_smooth_bad_input_exit_2(sim, tmp_path: Path, setup, match: str, capsys)
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and re.search(match, err[0]), err
     assert not (d / "attitude" / "smoothed.parquet").exists()
+
+
+def test_smooth_without_magnetometer_has_relative_heading(sim, tmp_path: Path, capsys):
+    d = write_run(sim("fms", 3, 60).run, tmp_path / "run")
+    (d / "mag.parquet").unlink()
+    assert main(["smooth", str(d), "-q"]) == 0
+    meta = json.loads((d / "meta.json").read_text())
+    assert meta["smoothed_heading"] == "relative"
+    assert "heading relative" in capsys.readouterr().err
+    from ahrsref.datasets.validate import validate_meta
+    from ahrsref.errors import InputError
+
+    with pytest.raises(InputError, match="smoothed_heading 'north', expected one of magnetic, relative"):
+        validate_meta(meta | {"smoothed_heading": "north"}, "meta.json")
+    back = read_run(d)  # meta.json still valid; the table keeps the schema
+    assert list(back.attitude["smoothed"].columns[:8]) == ["t", "qw", "qx", "qy", "qz", "sigma_roll", "sigma_pitch",
+                                                           "sigma_yaw"]
 
 
 def test_flipped_accelerometer_is_refused(sim, tmp_path: Path, capsys):
