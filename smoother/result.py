@@ -45,6 +45,9 @@ class SmootherResult:
             field were graph states (the longest part's decision).
         sigma_marginal_rpy_rad: (N, 3) the graph's marginal sigma alone, before the run's
             evidence widened it (`ahrsref.smoother.uncertainty`); None when it was not widened.
+        heading_reference: ``magnetic`` (the field's north, declination applied) or
+            ``relative`` (no magnetometer: the gyro's heading from a free start,
+            `ahrsref.smoother.heading`; sigma_yaw is the uncertainty relative to it).
     """
 
     t_s: np.ndarray
@@ -68,6 +71,7 @@ class SmootherResult:
     bias0_source: str = "zero"
     mag_states: bool = False
     sigma_marginal_rpy_rad: np.ndarray | None = None
+    heading_reference: str = "magnetic"
 
     def table(self) -> Any:
         """The ``attitude/smoothed`` table (with bias columns ``bias_gx..`` [rad/s])."""
@@ -142,6 +146,8 @@ def concat(parts: list[tuple[SmootherResult, int, int]], t: np.ndarray) -> Smoot
     out.gyro_noise_rad_s_rthz = longest.gyro_noise_rad_s_rthz
     out.gyro_noise_measured_rad_s_rthz = parts[0][0].gyro_noise_measured_rad_s_rthz
     out.bias0_source, out.mag_states = parts[0][0].bias0_source, longest.mag_states
+    if any(r.heading_reference == "relative" for r, _, _ in parts):
+        out.heading_reference = "relative"
     if out.q_nb_wxyz.shape[0] != t.size:  # pragma: no cover - a bug, not a user error
         raise AssertionError("stitched result does not cover the run")
     return out
