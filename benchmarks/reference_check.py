@@ -56,8 +56,10 @@ def online_vqf(run) -> np.ndarray:
 
     gyr = np.ascontiguousarray(run.omega_b_rad_s)
     acc = np.ascontiguousarray(run.f_b_m_s2)
-    mag = np.ascontiguousarray(run.mag[["mx", "my", "mz"]].to_numpy())
     ts = float(np.median(np.diff(run.t_s)))
+    if run.mag is None:  # a 6-axis run: VQF's 6D attitude (relative heading, aligned when scoring)
+        return attitude_enu_to_ned(vqf.VQF(ts).updateBatch(gyr, acc)["quat6D"])
+    mag = np.ascontiguousarray(run.mag[["mx", "my", "mz"]].to_numpy())
     return attitude_enu_to_ned(vqf.VQF(ts).updateBatch(gyr, acc, mag)["quat9D"])
 
 
