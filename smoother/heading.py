@@ -22,9 +22,13 @@ a prior on the first keyframe's yaw only:
 * ``sigma_yaw``: `GAUGE_SIGMA_RAD` (near zero) for the first window of a part,
   so that the marginal sigma_yaw grows from zero with the gyro's noise and
   bias uncertainty: it is the uncertainty of the heading relative to the start.
-* the first bias state's prior: the starting rest's (or the previous
-  window's) evidence instead of the weak default (`bias_prior_sigma`): the
-  vertical bias, which the heading would otherwise pin, is integrated into it.
+* the first bias state's prior: the starting rest's (or, once the heading
+  is handed over, the previous window's) evidence instead of the weak
+  default (`bias_prior_sigma`): the vertical bias, which the heading would
+  otherwise pin, is integrated into it. A rest counts only while its vertical
+  rate is constant (`ahrsref.smoother.setup.steady_rest`): fms's slow 30 deg
+  turns pass the std-only detector, and each 80 s window's "rest" mean held
+  its turn (+-1300 deg/h: 12.5 deg yaw RMS in windows).
 
 Long runs are solved in overlapping windows (`ahrsref.smoother.parts`), each
 with its own free heading. The heading is handed over (`HeadingStart`): the

@@ -7,7 +7,10 @@ stitched at the middle of each overlap (memory stays bounded, cost linear);
 each window starts its bias where the previous one left it, and, without a
 magnetometer, its relative heading too (`ahrsref.smoother.heading.HeadingStart`:
 the previous window's attitude and sigma_yaw at the new window's first sample,
-a yaw prior there), so the heading stays continuous. Parts too short to
+a yaw prior there, and its bias with its sigma as the bias prior), so the
+heading stays continuous. The handover is of marginals: the yaw-bias
+correlation is dropped, so the windows' sigma_yaw grows somewhat slower
+than one solve's (fms 180 s in 80 s windows: 5.8 vs 8.2 deg at the end). Parts too short to
 smooth are left NaN, with a warning; after a gap a part starts a new relative
 heading.
 """

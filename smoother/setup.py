@@ -9,7 +9,12 @@
   ``bias_interval_s`` (`bias_nodes`);
 * the initial gyro bias and where it came from: the gyro's mean over the rest
   the part starts with (unless a calibration gives the bias), else the
-  previous window's, else the calibration's, else zero;
+  previous window's, else the calibration's, else zero; with a relative
+  heading handed over the previous window's comes first (the part's evidence
+  so far, as one solve of the whole part would have it: a later window's
+  start is no second start), and the starting rest must also hold the
+  vertical rate constant (`steady_rest`: its mean becomes a tight prior, and
+  the std-only detector passes a slow turn);
 * the gyro density the graph uses: the parameter, raised to the white noise
   measured over that starting rest when larger (the parameter also carries
   the gyro's other errors: BROAD wanted 6x its white noise); never lowered;
@@ -124,8 +129,11 @@ def start_rest(params: SmootherParams) -> RestThresholds:
                           accel_std_m_s2=params.rest_accel_std_m_s2, min_span_s=params.rest_min_s)
 
 
-def _initial_bias(streams: SensorStreams, n_rest: int, bias_start: np.ndarray | None) -> tuple[np.ndarray, str]:
+def _initial_bias(streams: SensorStreams, n_rest: int, bias_start: np.ndarray | None,
+                  heading_handed_over: bool) -> tuple[np.ndarray, str]:
     cal_bias = streams.calibration.gyro_bias_rad_s
+    if heading_handed_over and bias_start is not None:
+        return bias_start, "previous window"  # the part's evidence so far, not a second start
     if n_rest and cal_bias is None:
         return streams.omega_b_rad_s[:n_rest].mean(axis=0), "rest"  # the bias the gyro shows at rest
     if bias_start is not None:
@@ -133,6 +141,40 @@ def _initial_bias(streams: SensorStreams, n_rest: int, bias_start: np.ndarray | 
     if cal_bias is not None:
         return np.asarray(cal_bias, dtype=np.float64), "calibration"
     return np.zeros(3), "zero"
+
+
+#: A relative heading's starting rest ends where its vertical gyro angle strays from a constant rate by
+#: more than this many times the noise's largest expected excursion (density sqrt(T) / 2).
+STEADY_REST_K = 4.0
+
+
+def steady_rest(streams: SensorStreams, n_rest: int, window_s: float, density_rad_s_rthz: float,
+                min_s: float) -> int:
+    """Samples of the starting rest whose vertical rate is constant (0: none); see `prepare_part`.
+
+    The std-only detector passes any slow motion, a slow turn too (fms: 30 deg at up to
+    1.9 deg/s, every 0.5 s window steady). At rest the vertical angle integrated from the
+    gyro, theta(t) = int_0^t (omega . d) dt, less its straight line from 0 to the span's end
+    T is white noise's Brownian bridge, within density sqrt(T) / 2 (1 sigma at its middle).
+    The span is grown window by window; the first one beyond `STEADY_REST_K` times that
+    is cut where the excursion peaks (where the turn began: the CUSUM change point).
+    """
+    fs = streams.sample_rate_hz
+    w = max(2, round(window_s * fs))
+    m = n_rest // w
+    if m < 2:
+        return 0
+    down_b = -streams.f_b_m_s2[:n_rest].mean(axis=0)
+    down_b /= np.linalg.norm(down_b)
+    rate = streams.omega_b_rad_s[: m * w] @ down_b
+    theta = np.concatenate([[0.0], np.cumsum(rate.reshape(m, w).sum(axis=1) / fs)])  # [rad] at window ends
+    n = m * w
+    for j in range(2, m + 1):
+        dev = np.abs(theta[: j + 1] - theta[j] * np.arange(j + 1) / j)
+        if dev.max() > STEADY_REST_K * density_rad_s_rthz * np.sqrt(j * w / fs) / 2:
+            n = int(np.argmax(dev)) * w
+            break
+    return n if n >= min_s * fs else 0
 
 
 def use_mag_states(params: SmootherParams, streams: SensorStreams, meta_calibrated: bool) -> bool:
@@ -150,14 +192,18 @@ def prepare_part(streams: SensorStreams, params: SmootherParams, bias_start: np.
     dip = check_accelerometer_sign(streams) if has_field else float("nan")
     t, fs = streams.t_s, streams.sample_rate_hz
     n_rest = leading_rest(t, streams.omega_b_rad_s, streams.f_b_m_s2, start_rest(params))
-    bias0, source = _initial_bias(streams, n_rest, bias_start)
     measured = rest_noise_density(streams.omega_b_rad_s[:n_rest], fs) if n_rest else float("nan")
     noise = max(params.gyro_noise_rad_s_rthz, measured) if n_rest else params.gyro_noise_rad_s_rthz
+    if not has_field and n_rest:  # its mean becomes a tight prior: only a steady vertical rate is rest
+        n_rest = steady_rest(streams, n_rest, params.rest_window_s, noise, params.rest_min_s)
+        measured = rest_noise_density(streams.omega_b_rad_s[:n_rest], fs) if n_rest else float("nan")
+        noise = max(params.gyro_noise_rad_s_rthz, measured) if n_rest else params.gyro_noise_rad_s_rthz
+    start = heading_start if not has_field else None
+    bias0, source = _initial_bias(streams, n_rest, bias_start, start is not None)
     kf = keyframes(t.size, fs, params.keyframe_rate_hz)
     t_kf = t[kf]
     node, n_nodes, t_node = bias_nodes(t_kf, params.bias_interval_s)
     calibrated = streams.calibration.mag_calibrated
-    start = heading_start if not has_field else None
     sigma_b0 = params.bias_prior_rad_s if has_field else bias_prior_sigma(
         params.bias_prior_rad_s, source, float(t[n_rest - 1] - t[0]) if n_rest else 0.0, noise, start)
     return PartSetup(

@@ -11,10 +11,12 @@ import gtsam
 import numpy as np
 import pytest
 
+from ahrsref.calibration.model import as_calibration
 from ahrsref.datasets.broad import import_broad
 from ahrsref.eval.metrics import errors_deg as track_errors_deg
 from ahrsref.geometry import quat_to_euler_zyx, wrap_angle_deg
 from ahrsref.smoother import SmootherParams, smooth, smooth_attitude, smooth_nav
+from ahrsref.smoother.attitude import part_setup
 from ahrsref.smoother.heading import GAUGE_SIGMA_RAD, yaw_prior_rot3
 
 
@@ -82,9 +84,21 @@ def test_nav_model_without_magnetometer(sim, true_calibration):
     assert np.degrees(res.sigma_rpy_rad[0, 2]) < 0.01 < np.degrees(res.sigma_rpy_rad[-1, 2])
 
 
-@pytest.mark.xfail(strict=True, reason="known limitation: the rest detector takes fms's slow steady turn for "
-                   "rest, so each 80 s window's bias prior (its 'rest' mean, tight with a relative heading) holds "
-                   "the turn rate and the heading drifts ~0.4 deg/s; the whole 180 s run averages it out")
+def test_starting_rest_ends_where_the_slow_turn_begins(sim, true_calibration):
+    """fms turns 30 deg from t = 30 s at up to 1.9 deg/s, every 0.5 s window steady: with a
+    relative heading the rest (whose mean becomes a tight bias prior) stops at the turn, and
+    its vertical bias is within 3 sigma of the truth; with a field the detector is unchanged."""
+    run = sim("fms", 3).run
+    p = SmootherParams()
+    six = part_setup(_six_axis(run), p, as_calibration(true_calibration(run)), None)
+    nine = part_setup(run, p, as_calibration(true_calibration(run)), None)
+    t_rest = six.t_kf[0] + six.n_rest / six.streams.sample_rate_hz
+    assert 25.0 < t_rest <= 31.0, t_rest  # s
+    assert nine.n_rest / nine.streams.sample_rate_hz > 179.0  # s; std-only: the whole run (an initial value only)
+    true_bz = run.meta["simulation"]["gyro_bias0_rad_s"][2]
+    assert abs(six.bias0_rad_s[2] - true_bz) < 3 * six.bias0_sigma_rad_s
+
+
 def test_windows_hand_the_heading_over(sim, true_calibration, errors_deg):
     """Three 80 s windows: the heading stays continuous (one constant offset for the whole
     run) and its sigma keeps growing across the windows."""
