@@ -74,7 +74,7 @@ def _markdown(res: ScoreResult, plots: list[Path], extra: list[str]) -> str:
     if cert is not None:
         sh = cert["share"]
         verdict = "it can certify the spec" if cert["certifies"] else \
-            f"**it cannot certify {certify_axes(cert)}**: a score on that axis may hide errors the reference shares"
+            f"**it cannot certify {certify_axes(cert)}**: a score there may hide errors the reference shares"
         lines.append(f"- reference sigma: 3 sigma below a third of the limit on {100 * sh['roll']:.1f} / "
                      f"{100 * sh['pitch']:.1f} / {100 * sh['heading']:.1f} % of samples (roll / pitch / heading): "
                      f"{verdict}")

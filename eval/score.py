@@ -50,6 +50,8 @@ from ahrsref.eval.metrics import AXES, all_stats, errors_deg, segments
 
 STATIC_MIN_S = 5.0
 CERTIFY_SHARE = 0.95
+#: A time-stamp gap after which a relative heading restarts (the smoother's default gap_split_s) [s].
+GAP_S = 1.0
 
 
 @dataclass
@@ -213,10 +215,17 @@ def score_tracks(run: Run, estimate: Track, reference: Track, align: set[str] | 
     if bad:
         raise InputError(f"--align {','.join(sorted(bad))}: expected any of time, mount, heading")
     note = None
+    if relative_heading is None:
+        relative_heading = relative_heading_tables(run, (estimate.name, reference.name))
     if relative_heading:
-        which = " and ".join(f"attitude/{n}" for n in relative_heading)
-        note = (f"{which} has a relative heading (meta.json smoothed_heading = relative: no magnetometer); "
-                "heading alignment is required and was applied")
+        names = list(dict.fromkeys(relative_heading))
+        which = " and ".join(f"attitude/{n}" for n in names)
+        note = (f"{which} {'has' if len(names) == 1 else 'have'} a relative heading (meta.json smoothed_heading "
+                "= relative: no magnetometer); heading alignment is required and was applied")
+        gaps = int(np.sum(np.diff(run.t_s) > GAP_S))
+        if gaps:
+            note += (f"; the run has {gaps} gap(s) after which the relative heading restarts, and one heading "
+                     "offset was fitted over all parts: heading errors after a gap are not meaningful")
         if "heading" not in what:
             what.add("heading")
             warnings.warn(f"{run.name}: {note} (--align heading)", AhrsrefWarning, stacklevel=3)

@@ -258,7 +258,7 @@ class SmootherParams:
             "took 4x the iterations, and the slow tail, robust kernels re-weighting, made BROAD worse: mean "
             "total 1.55 deg at 1e-3, 1.61 at 1e-4)")
     evidence_window_s: float = param(
-        30.0, unit="s", lo=0.0, hi=3600.0, zero_ok=True,
+        30.0, unit="s", lo=1.0, hi=3600.0, zero_ok=True,
         doc="the run's own evidence widens the sigma (smoother/uncertainty.py): the RMS, over a centred "
             "window of this length, of the heading and tilt residuals (the window-averaged field and specific "
             "force against the solution) is added in quadrature to the marginal sigma, as an error the "

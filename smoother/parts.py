@@ -106,7 +106,24 @@ def smooth_in_parts(run: Run, params: SmootherParams, calibration: Calibration,
             if res.heading_reference == HEADING_RELATIVE:
                 heading_prev = HeadingStart(res.q_nb_wxyz[i].copy(), float(res.sigma_rpy_rad[i, 2]),
                                             float(np.max(res.gyro_bias_sigma_rad_s[i])))
-    return concat(parts, t)
+    out = concat(parts, t)
+    if out.heading_reference == HEADING_RELATIVE:
+        _relative_sigma_never_falls(out, windows)
+    return out
+
+
+def _relative_sigma_never_falls(res: SmootherResult, windows: list[Window]) -> None:
+    """A relative heading's sigma is its uncertainty against the part's start, which only grows
+    with time; the hand-over between windows keeps the yaw and bias sigmas but not their
+    correlation, so a window can start a little below where the last one ended. Within each
+    part, sigma_yaw is raised to its running maximum (in place)."""
+    for part in sorted({w.part for w in windows}):
+        rows = [w for w in windows if w.part == part]
+        a, b = rows[0].keep_from, rows[-1].keep_to
+        col = res.sigma_rpy_rad[a:b, 2]
+        finite = np.isfinite(col)
+        if finite.any():
+            col[finite] = np.maximum.accumulate(col[finite])
 
 
 def window_spans(t: np.ndarray, a: int, b: int, window_s: float,

@@ -43,10 +43,12 @@ headings within 1 sigma).
 from __future__ import annotations
 
 import dataclasses
+import warnings
 
 import numpy as np
 
 from ahrsref.calibration.streams import SensorStreams
+from ahrsref.errors import AhrsrefWarning
 from ahrsref.geometry import quat_rotate
 from ahrsref.smoother.params import SmootherParams
 from ahrsref.smoother.result import SmootherResult
@@ -61,10 +63,11 @@ def _wrap(a: np.ndarray) -> np.ndarray:
 def heading_residual(t: np.ndarray, q_nb: np.ndarray, mag_b: np.ndarray, covered: np.ndarray,
                      declination_rad: float, half_s: float) -> np.ndarray:
     """(N,) e_h [rad]: the window-averaged field's azimuth in the solved attitude less the declination
-    (NaN where no field sample is near or the field is vertical)."""
+    (NaN where no field sample is near or the field is within 3 deg of vertical: its azimuth is then
+    noise)."""
     m_n = window_mean(quat_rotate(q_nb, mag_b), t, t, half_s)
     e = _wrap(np.arctan2(m_n[:, 1], m_n[:, 0]) - declination_rad)
-    horizontal = np.hypot(m_n[:, 0], m_n[:, 1]) > 1e-3 * np.linalg.norm(m_n, axis=1)
+    horizontal = np.hypot(m_n[:, 0], m_n[:, 1]) > 0.05 * np.linalg.norm(m_n, axis=1)  # dip under 87 deg
     return np.where(covered & horizontal, e, np.nan)
 
 
@@ -111,5 +114,11 @@ def widen_sigma(result: SmootherResult, streams: SensorStreams, f_b: np.ndarray,
     if mag_b is not None:
         e_h = heading_residual(t, q, mag_b, streams.mag_covered, streams.magnetic.declination_rad,
                                params.mag_window_s / 2)
-        sig[:, 2] = np.sqrt(sig[:, 2] ** 2 + windowed_rms(t, e_h, half) ** 2)
+        if np.isfinite(e_h).any():
+            sig[:, 2] = np.sqrt(sig[:, 2] ** 2 + windowed_rms(t, e_h, half) ** 2)
+        else:  # a field with no horizontal part (or none near): the heading has no reference at all
+            warnings.warn(f"{streams.name}: the field has no horizontal component anywhere: the heading is "
+                          "unknown (sigma_yaw 180 deg); remove mag.parquet for a relative heading",
+                          AhrsrefWarning, stacklevel=4)
+            sig[:, 2] = np.maximum(sig[:, 2], np.pi)
     return dataclasses.replace(result, sigma_rpy_rad=sig, sigma_marginal_rpy_rad=result.sigma_rpy_rad)

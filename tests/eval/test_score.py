@@ -46,3 +46,22 @@ def test_short_and_constant_cases(sim, table, tmp_path: Path):
     write_outputs(res, tmp_path / "o")  # the constant error's histogram draws
     r2 = score(run, "truth", "still", {"time"})
     assert r2.alignment.time_offset_s == 0.0 and any("time offset not estimated" in n for n in r2.alignment.notes)
+
+
+def test_a_relative_smoothed_reference_is_aligned_in_heading_by_any_caller(sim):
+    """score_tracks (as tune calls it) reads meta.json smoothed_heading itself."""
+    import copy
+    import math
+
+    from ahrsref.eval.score import Track, score_tracks, track
+    from ahrsref.geometry import quat_from_euler_zyx, quat_multiply
+
+    run = copy.deepcopy(sim("static", 3, 60.0).run)
+    truth = run.attitude["truth"]
+    q = truth[["qw", "qx", "qy", "qz"]].to_numpy()
+    turned = quat_multiply(quat_from_euler_zyx(math.radians(40.0), 0.0, 0.0), q)
+    run.attitude["smoothed"] = truth[["t"]].assign(qw=turned[:, 0], qx=turned[:, 1], qy=turned[:, 2], qz=turned[:, 3])
+    run.meta["smoothed_heading"] = "relative"
+    with pytest.warns(AhrsrefWarning, match="relative heading"):
+        res = score_tracks(run, Track.from_table("truth", truth), track(run, "smoothed"))
+    assert abs(res.alignment.heading_offset_deg + 40.0) < 0.01 and res.stats["heading"]["rms"] < 0.01

@@ -128,3 +128,12 @@ def test_broad_trial_without_magnetometer(broad_dir: Path):
     incl = track_errors_deg(res.q_nb_wxyz, nine.q_nb_wxyz)["inclination"]
     assert np.sqrt(np.mean(incl**2)) < 0.1
     assert (_rp_rms_diff_deg(res.q_nb_wxyz, nine.q_nb_wxyz) < 0.1).all()
+
+
+def test_relative_sigma_never_falls_across_windows(sim, true_calibration):
+    """60 s windows: sigma_yaw (the uncertainty against the start) does not drop at the stitches."""
+    run = _six_axis(sim("fms", 3).run)
+    res = smooth_attitude(run, SmootherParams(window_s=60.0, window_overlap_s=15.0), true_calibration(run))
+    sig = res.sigma_rpy_rad[:, 2]
+    assert np.isfinite(sig).all() and (np.diff(sig) >= 0.0).all()
+    assert np.degrees(sig[-1]) > 1.0

@@ -90,3 +90,19 @@ def test_evidence_off_keeps_the_marginals(sim, true_calibration, window_s: float
     run = sim("fms", 5, 60.0).run
     res = smooth(run, SmootherParams(evidence_window_s=window_s), true_calibration(run))
     assert res.sigma_marginal_rpy_rad is None and np.isfinite(res.sigma_rpy_rad).all()
+
+
+def test_a_vertical_field_leaves_the_heading_unknown(sim, true_calibration):
+    """A field with no horizontal part gives no heading: sigma_yaw 180 deg and a warning, not a
+    small sigma on a meaningless heading."""
+    from ahrsref.errors import AhrsrefWarning
+
+    run = copy.deepcopy(sim("fms", 1, 30.0).run)
+    q = run.attitude["truth"][["qw", "qx", "qy", "qz"]].to_numpy()
+    m_b = quat_rotate(quat_conjugate(q), np.array([0.0, 0.0, 45.0]))
+    run.mag = run.mag.iloc[: len(run.imu)].copy()
+    run.mag["t"] = run.t_s
+    run.mag[["mx", "my", "mz"]] = m_b
+    with pytest.warns(AhrsrefWarning, match="no horizontal component"):
+        res = smooth(run, SmootherParams(mag_states="off"), model="attitude")
+    assert np.allclose(res.sigma_rpy_rad[:, 2], np.pi)
