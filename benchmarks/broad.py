@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from common import HEADER, Coverage, broad_errors, coverage, pooled
+from common import Coverage, broad_errors, coverage, print_coverage
 
 from ahrsref.datasets.broad import import_broad
 from ahrsref.geometry import attitude_enu_to_ned
@@ -81,12 +81,7 @@ def main() -> None:
     means = [np.mean(v, axis=0) if v else None for v in rows.values()]
     cells = [f"**{m[0]:.2f} / {m[1]:.2f} / {m[2]:.2f}**" if m is not None else "n/a" for m in means]
     print("| **mean** | " + " | ".join(cells) + " | |")
-    print("\nThe smoothed sigma against the error [deg] (movement samples)\n")
-    print(f"| trial | {HEADER} |")
-    print("|---" * 7 + "|")
-    for name, c in cover:
-        print(f"| {name} | {c.row()} |")
-    print("\n" + pooled([c for _, c in cover]))
+    print_coverage("The smoothed sigma against the error [deg] (movement samples)", "trial", cover)
 
 
 if __name__ == "__main__":

@@ -85,3 +85,13 @@ def pooled(rows: list[Coverage]) -> str:
     return (f"pooled: heading {100 * h1:.0f} % in 1 sigma, {100 * h3:.0f} % in 3 sigma (worst run "
             f"{100 * min(r.heading_3 for r in rows):.0f} %); inclination {100 * i1:.0f} % in 1 sigma, "
             f"{100 * i3:.0f} % in 3 sigma (worst run {100 * min(r.incl_3 for r in rows):.0f} %)")
+
+
+def print_coverage(title: str, first_column: str, cover: list[tuple[str, Coverage]]) -> None:
+    """The coverage table of `coverage` rows and the pooled line, as markdown on stdout."""
+    print(f"\n{title}\n")
+    print(f"| {first_column} | {HEADER} |")
+    print("|---" * 7 + "|")
+    for name, c in cover:
+        print(f"| {name} | {c.row()} |")
+    print("\n" + pooled([c for _, c in cover]))

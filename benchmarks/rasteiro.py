@@ -32,7 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from common import HEADER, Coverage, coverage, error_angles, pooled
+from common import Coverage, coverage, error_angles, print_coverage
 from rasteiro_io import DATA, PATHS, RAW_UNITS, load_run, run_path
 
 from ahrsref.errors import InputError
@@ -188,12 +188,7 @@ def main() -> None:
         else:
             print(f"| {unit} | 0 | n/a | n/a | n/a |")
     if cover:
-        print("\nThe smoothed sigma against the error [deg] (robot samples, after alignment)\n")
-        print(f"| run | {HEADER} |")
-        print("|---" * 7 + "|")
-        for name, c in cover:
-            print(f"| {name} | {c.row()} |")
-        print("\n" + pooled([c for _, c in cover]))
+        print_coverage("The smoothed sigma against the error [deg] (robot samples, after alignment)", "run", cover)
 
 
 if __name__ == "__main__":
