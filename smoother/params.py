@@ -263,6 +263,11 @@ class SmootherParams:
             "window of this length, of the heading and tilt residuals (the window-averaged field and specific "
             "force against the solution) is added in quadrature to the marginal sigma, as an error the "
             "graph's independent factors cannot average away; 0: marginals only")
+    relative_scale_sigma: float = param(
+        0.005, unit="-", lo=0.0, hi=0.1, zero_ok=True,
+        doc="a relative heading (no magnetometer) has no evidence of the gyro's scale-factor error: its "
+            "sigma_yaw also grows by this fraction (1-sigma) of the rotation about the vertical since the "
+            "start (0.5 %: MEMS gyro datasheets of this class give 0.3-1 %); 0: not added")
 
     def __post_init__(self) -> None:
         check_fields(self)

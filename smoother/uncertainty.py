@@ -25,7 +25,10 @@ and added in quadrature to the marginal sigma:
     sigma_roll^2  = marginal^2 + mean_W(e_t^2) / 2,   likewise pitch
 
 (the tilt residual is split evenly between roll and pitch, so the
-inclination sigma hypot(sigma_roll, sigma_pitch) gains mean_W(e_t^2)). The
+inclination sigma hypot(sigma_roll, sigma_pitch) gains mean_W(e_t^2)).
+A relative heading (no magnetometer) has no heading evidence at all; its
+sigma_yaw gains ``relative_scale_sigma`` times the rotation about the
+vertical since the start (a gyro scale-factor error of that size). The
 specific force is the one the gravity factors used (speed and lever-arm terms
 removed) and the field the calibrated one less the estimated hard iron; where
 no field sample is near, the heading floor holds its last value.
@@ -99,6 +102,15 @@ def windowed_rms(t: np.ndarray, e: np.ndarray, half_s: float) -> np.ndarray:
     return out
 
 
+def vertical_rotation(streams: SensorStreams, result: SmootherResult) -> np.ndarray:
+    """(N,) the rotation about the nav vertical since the first sample [rad]: the integral of
+    |(R_nb (omega - bias))_z| dt, which a gyro scale error turns into heading error."""
+    rate_n = quat_rotate(result.q_nb_wxyz, streams.omega_b_rad_s - result.gyro_bias_rad_s)
+    step = np.abs(rate_n[:, 2]) * streams.dt_s
+    out: np.ndarray = np.concatenate([[0.0], np.cumsum(step[:-1])])
+    return out
+
+
 def widen_sigma(result: SmootherResult, streams: SensorStreams, f_b: np.ndarray, mag_b: np.ndarray | None,
                 params: SmootherParams) -> SmootherResult:
     """``result`` with its sigma widened by the run's residual floors (see the module docs);
@@ -121,4 +133,6 @@ def widen_sigma(result: SmootherResult, streams: SensorStreams, f_b: np.ndarray,
                           "unknown (sigma_yaw 180 deg); remove mag.parquet for a relative heading",
                           AhrsrefWarning, stacklevel=4)
             sig[:, 2] = np.maximum(sig[:, 2], np.pi)
+    elif params.relative_scale_sigma > 0:
+        sig[:, 2] = np.hypot(sig[:, 2], params.relative_scale_sigma * vertical_rotation(streams, result))
     return dataclasses.replace(result, sigma_rpy_rad=sig, sigma_marginal_rpy_rad=result.sigma_rpy_rad)

@@ -106,3 +106,23 @@ def test_a_vertical_field_leaves_the_heading_unknown(sim, true_calibration):
     with pytest.warns(AhrsrefWarning, match="no horizontal component"):
         res = smooth(run, SmootherParams(mag_states="off"), model="attitude")
     assert np.allclose(res.sigma_rpy_rad[:, 2], np.pi)
+
+
+def test_a_relative_heading_carries_the_gyro_scale_error():
+    """No magnetometer and a 0.5 % gyro scale error on a tumbling run: the heading drifts with the
+    rotation; the relative sigma's scale term covers it, the gyro's noise and bias walk alone do not."""
+    from ahrsref.geometry import quat_multiply, wrap_angle_deg
+
+    scale = ((0.005, 0.0, 0.0), (0.0, 0.005, 0.0), (0.0, 0.0, 0.005))
+    run = simulate("tumble", seed=5, duration_s=60.0, sensor=SensorModel(gyro_scale_misalignment=scale)).run
+    run.mag = None
+    q_true = run.attitude["truth"][["qw", "qx", "qy", "qz"]].to_numpy()
+    cover = {}
+    for k in (0.005, 0.0):
+        res = smooth(run, SmootherParams(relative_scale_sigma=k), model="attitude")
+        e = quat_multiply(res.q_nb_wxyz, quat_conjugate(q_true))
+        e = np.where(e[:, :1] < 0, -e, e)
+        heading = np.degrees(2.0 * np.arctan2(e[:, 3], e[:, 0]))  # about the vertical, against the start
+        heading = wrap_angle_deg(heading - heading[0])
+        cover[k] = float(np.mean(np.abs(heading) <= 3.0 * np.degrees(res.sigma_rpy_rad[:, 2])))
+    assert cover[0.005] >= 0.95 and cover[0.0] < 0.9, cover
