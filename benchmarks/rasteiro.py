@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 from common import Coverage, coverage, error_angles, print_coverage
-from rasteiro_io import DATA, PATHS, RAW_UNITS, load_run, run_path
+from rasteiro_io import DATA, RAW_UNITS, iter_runs
 
 from ahrsref.errors import InputError
 from ahrsref.eval import align as al
@@ -148,32 +148,27 @@ def main() -> None:
     print()
     print("| path | unit | ahrsref | offlineVQF | lag ahrsref / oVQF [s] | ahrsref time |")
     print("|---|---|---|---|---|---|")
-    for seq in PATHS:
-        for unit in RAW_UNITS:
-            src = run_path(data, seq, unit)
-            if not src.is_file():
-                continue
-            run = load_run(src)
-            t_ref, q_ref = reference_arrays(run)
-            vq = offline_vqf(run)
-            s_v = score_robot(run.t_s, vq, t_ref, q_ref) if vq is not None else None
-            t0 = time.perf_counter()
-            try:
-                res = smooth(run)
-            except InputError as exc:
-                lag_v = f"{s_v.lag_s:.3f}" if s_v else "n/a"
-                print(f"| {seq} | {unit} | refused: {exc} | {s_v.cell() if s_v else 'n/a'} | - / {lag_v} | |",
-                      flush=True)
-                if s_v is not None:
-                    refused[unit].append(s_v.total_deg)
-                continue
-            elapsed = time.perf_counter() - t0
-            s_a = score_robot(run.t_s, res.q_nb_wxyz, t_ref, q_ref)
-            cover.append((f"{seq} {unit}", smoothed_coverage(res, s_a, run.t_s)))
+    for seq, unit, run in iter_runs(data):
+        t_ref, q_ref = reference_arrays(run)
+        vq = offline_vqf(run)
+        s_v = score_robot(run.t_s, vq, t_ref, q_ref) if vq is not None else None
+        t0 = time.perf_counter()
+        try:
+            res = smooth(run)
+        except InputError as exc:
+            lag_v = f"{s_v.lag_s:.3f}" if s_v else "n/a"
+            print(f"| {seq} | {unit} | refused: {exc} | {s_v.cell() if s_v else 'n/a'} | - / {lag_v} | |",
+                  flush=True)
             if s_v is not None:
-                rows[unit].append((s_a.total_deg, s_v.total_deg))
-            print(f"| {seq} | {unit} | {s_a.cell()} | {s_v.cell() if s_v else 'n/a'} | {s_a.lag_s:.3f} / "
-                  f"{s_v.lag_s if s_v else float('nan'):.3f} | {elapsed:.1f} s |", flush=True)
+                refused[unit].append(s_v.total_deg)
+            continue
+        elapsed = time.perf_counter() - t0
+        s_a = score_robot(run.t_s, res.q_nb_wxyz, t_ref, q_ref)
+        cover.append((f"{seq} {unit}", smoothed_coverage(res, s_a, run.t_s)))
+        if s_v is not None:
+            rows[unit].append((s_a.total_deg, s_v.total_deg))
+        print(f"| {seq} | {unit} | {s_a.cell()} | {s_v.cell() if s_v else 'n/a'} | {s_a.lag_s:.3f} / "
+              f"{s_v.lag_s if s_v else float('nan'):.3f} | {elapsed:.1f} s |", flush=True)
     print()
     print("Per unit: mean total RMSE, ahrsref / offlineVQF")
     print()

@@ -44,6 +44,7 @@ of most files is all zero) are linearly interpolated over in every stream.
 from __future__ import annotations
 
 import warnings
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -64,6 +65,15 @@ _LIMITS = {"gyro": 5000.0, "acc": 50.0, "mag": 1e4}
 
 def run_path(data: Path, seq: int, unit: str) -> Path:
     return Path(data) / "eV50p" / f"Sequencia{seq}" / f"{unit}.mat"
+
+
+def iter_runs(data: Path) -> Iterator[tuple[int, str, Run]]:
+    """(path, unit, run) for every raw-unit file present under ``data``, in path order."""
+    for seq in PATHS:
+        for unit in RAW_UNITS:
+            src = run_path(data, seq, unit)
+            if src.is_file():
+                yield seq, unit, load_run(src)
 
 
 def _bad_rows(streams: dict[str, np.ndarray]) -> np.ndarray:

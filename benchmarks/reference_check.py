@@ -37,7 +37,7 @@ import numpy as np
 from common import broad_errors
 from rasteiro import reference_arrays, score_robot
 from rasteiro_io import DATA as RASTEIRO
-from rasteiro_io import PATHS, RAW_UNITS, load_run, run_path
+from rasteiro_io import iter_runs
 
 from ahrsref.datasets.broad import import_broad
 from ahrsref.errors import InputError
@@ -136,31 +136,26 @@ def rasteiro(data: Path) -> None:
     print(HEAD)
     print("|---" * 7 + "|")
     diffs: dict[str, list[float]] = {"VQF": [], "EKF": []}
-    for seq in PATHS:
-        for unit in RAW_UNITS:
-            src = run_path(data, seq, unit)
-            if not src.is_file():
+    for seq, unit, run in iter_runs(data):
+        name = f"{seq} {unit}"
+        try:
+            res = smooth(run)
+        except InputError as exc:
+            print(f"| {name} | - | refused: {exc} | | | | |")
+            continue
+        t_ref, q_ref = reference_arrays(run)
+        t = run.t_s
+        for filt, q in filters(run).items():
+            if isinstance(q, str):
+                print(f"| {name} | {filt} | refused: {q} | | | | |")
                 continue
-            run = load_run(src)
-            name = f"{seq} {unit}"
-            try:
-                res = smooth(run)
-            except InputError as exc:
-                print(f"| {name} | - | refused: {exc} | | | | |")
-                continue
-            t_ref, q_ref = reference_arrays(run)
-            t = run.t_s
-            for filt, q in filters(run).items():
-                if isinstance(q, str):
-                    print(f"| {name} | {filt} | refused: {q} | | | | |")
-                    continue
-                truth = score_robot(t, q, t_ref, q_ref)
-                q_s = quat_interp(t, res.q_nb_wxyz, truth.t_ref)
-                vs_s = score_robot(t, q, truth.t_ref, q_s, lag_s=0.0)
-                sig = np.column_stack([np.interp(truth.t_ref, t, res.sigma_rpy_rad[:, i]) for i in range(3)])
-                diffs[filt].append(vs_s.total_deg - truth.total_deg)
-                print(row(name, filt, (truth.total_deg, truth.heading_deg, truth.incl_deg),
-                          (vs_s.total_deg, vs_s.heading_deg, vs_s.incl_deg), sigma_view(sig)), flush=True)
+            truth = score_robot(t, q, t_ref, q_ref)
+            q_s = quat_interp(t, res.q_nb_wxyz, truth.t_ref)
+            vs_s = score_robot(t, q, truth.t_ref, q_s, lag_s=0.0)
+            sig = np.column_stack([np.interp(truth.t_ref, t, res.sigma_rpy_rad[:, i]) for i in range(3)])
+            diffs[filt].append(vs_s.total_deg - truth.total_deg)
+            print(row(name, filt, (truth.total_deg, truth.heading_deg, truth.incl_deg),
+                      (vs_s.total_deg, vs_s.heading_deg, vs_s.incl_deg), sigma_view(sig)), flush=True)
     print()
     summary("Rasteiro", diffs)
 

@@ -201,8 +201,10 @@ def _weak_priors(values: Any, setup: PartSetup) -> Any:
     return add
 
 
-def attitude_result(setup: PartSetup, solved: Solved, params: SmootherParams) -> SmootherResult:
-    """Marginals, per-sample attitude and sigma, the magnetometer states."""
+def attitude_result(setup: PartSetup, solved: Solved, params: SmootherParams, widen: bool = True) -> SmootherResult:
+    """Marginals, per-sample attitude and sigma, the magnetometer states; ``widen``: the sigma
+    widened by the run's evidence (`ahrsref.smoother.uncertainty`; off for the nav model's first stage,
+    whose sigma it replaces)."""
     s, values, kf = setup.streams, solved.values, setup.kf
     q_kf = matrix_to_quat(np.stack([values.atRot3(X(k)).matrix() for k in range(kf.size)]))
     bias_kf = np.stack([values.atVector(B(i)) for i in range(setup.n_nodes)])[setup.node]
@@ -232,6 +234,8 @@ def attitude_result(setup: PartSetup, solved: Solved, params: SmootherParams) ->
         gyro_noise_measured_rad_s_rthz=setup.gyro_noise_measured_rad_s_rthz, bias0_source=setup.bias0_source,
         mag_states=setup.mag_states,
         heading_reference=HEADING_RELATIVE if setup.relative_heading else HEADING_MAGNETIC)
+    if not widen:
+        return result
     mag_b = None if s.mag_b_ut is None else s.mag_b_ut - hard_iron
     return widen_sigma(result, s, specific_force(s, solved.omega, corr), mag_b, params)
 

@@ -253,7 +253,7 @@ def solve_nav_part(run: Run, params: SmootherParams, calibration: Calibration, b
                    heading_start: HeadingStart | None = None) -> SmootherResult:
     """Attitude model, then the navigation model from its solution, on one part."""
     setup = part_setup(run, params, calibration, bias_start, heading_start)
-    first = attitude_result(setup, solve_rounds(setup, params), params)
+    first = attitude_result(setup, solve_rounds(setup, params), params, widen=False)
     inp = _inputs(run, setup.streams, first, params, setup.bias0_sigma_rad_s if setup.relative_heading else None)
     values, graph, iterations, initial_error, final_error = solve_nav(inp, params)
     s, kf, n_kf = inp.streams, inp.kf, inp.kf.size

@@ -185,6 +185,14 @@ def use_mag_states(params: SmootherParams, streams: SensorStreams, meta_calibrat
     return not streams.calibration.mag_calibrated and not meta_calibrated
 
 
+def _gyro_density(streams: SensorStreams, n_rest: int, params: SmootherParams) -> tuple[float, float]:
+    """(white noise measured over the first ``n_rest`` samples (NaN: no rest), the density used)."""
+    if not n_rest:
+        return float("nan"), params.gyro_noise_rad_s_rthz
+    measured = rest_noise_density(streams.omega_b_rad_s[:n_rest], streams.sample_rate_hz)
+    return measured, max(params.gyro_noise_rad_s_rthz, measured)
+
+
 def prepare_part(streams: SensorStreams, params: SmootherParams, bias_start: np.ndarray | None,
                  meta_calibrated: bool, heading_start: HeadingStart | None = None) -> PartSetup:
     """The part's `PartSetup` (see the module docs)."""
@@ -192,12 +200,10 @@ def prepare_part(streams: SensorStreams, params: SmootherParams, bias_start: np.
     dip = check_accelerometer_sign(streams) if has_field else float("nan")
     t, fs = streams.t_s, streams.sample_rate_hz
     n_rest = leading_rest(t, streams.omega_b_rad_s, streams.f_b_m_s2, start_rest(params))
-    measured = rest_noise_density(streams.omega_b_rad_s[:n_rest], fs) if n_rest else float("nan")
-    noise = max(params.gyro_noise_rad_s_rthz, measured) if n_rest else params.gyro_noise_rad_s_rthz
+    measured, noise = _gyro_density(streams, n_rest, params)
     if not has_field and n_rest:  # its mean becomes a tight prior: only a steady vertical rate is rest
         n_rest = steady_rest(streams, n_rest, params.rest_window_s, noise, params.rest_min_s)
-        measured = rest_noise_density(streams.omega_b_rad_s[:n_rest], fs) if n_rest else float("nan")
-        noise = max(params.gyro_noise_rad_s_rthz, measured) if n_rest else params.gyro_noise_rad_s_rthz
+        measured, noise = _gyro_density(streams, n_rest, params)
     start = heading_start if not has_field else None
     bias0, source = _initial_bias(streams, n_rest, bias_start, start is not None)
     kf = keyframes(t.size, fs, params.keyframe_rate_hz)
