@@ -45,9 +45,9 @@ def summary(done: Any) -> str:
     """The lines ``smooth`` prints for a `SmoothRunResult`."""
     result, out = done.result, done.path
     cal = str(done.calibration_path) if done.calibration_path is not None else "none"
-    bias_deg_h = np.degrees(np.nanmean(result.gyro_bias_rad_s, axis=0)) * 3600
-    sig = np.degrees(np.nanmedian(result.sigma_rpy_rad, axis=0))
-    return (f"smooth: {result.model} model, heading {result.heading_reference}, {result.keyframe_t_s.size} "
+    bias_deg_h = np.degrees(result.mean_gyro_bias_rad_s) * 3600
+    sig = np.degrees(result.median_sigma_rpy_rad)
+    return (f"smooth: {result.model} model, heading {result.heading_reference}, {result.keyframes} "
             f"keyframes, {result.iterations} iterations, graph error "
             f"{result.initial_error:.4g} -> {result.final_error:.4g}\n"
             f"smooth: mean gyro bias ({bias_deg_h[0]:.1f}, {bias_deg_h[1]:.1f}, {bias_deg_h[2]:.1f}) deg/h; "

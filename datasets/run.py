@@ -24,7 +24,7 @@ import re
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import pandas as pd
@@ -190,22 +190,24 @@ class Run:
     def slice(self, i0: int, i1: int) -> Run:
         """The part between IMU samples ``i0`` (included) and ``i1`` (excluded).
 
-        The field and aiding streams keep a margin for interpolation: 1 s, and
-        at least one sample beyond each end. Attitude tables and the scored
-        mask are not carried (estimators never read them).
+        The field and aiding streams keep a margin for interpolation
+        (`margin_rows`). Attitude tables and the scored mask are not carried
+        (estimators never read them).
         """
         t = self.t_s
         lo, hi = t[i0], t[i1 - 1]
 
         def part(df: pd.DataFrame) -> pd.DataFrame:
-            tt = df["t"].to_numpy()
-            a = min(int(np.searchsorted(tt, lo - 1.0)), max(int(np.searchsorted(tt, lo, side="right")) - 1, 0))
-            b = max(int(np.searchsorted(tt, hi + 1.0)), int(np.searchsorted(tt, hi)) + 1)
+            a, b = margin_rows(df["t"].to_numpy(), lo, hi)
             return df.iloc[a:b].reset_index(drop=True)
 
         return Run(imu=self.imu.iloc[i0:i1].reset_index(drop=True), meta=self.meta,
                    mag=None if self.mag is None else part(self.mag),
                    aiding={k: part(v) for k, v in self.aiding.items()})
+
+    def window(self, i0: int, i1: int) -> Run:
+        """IMU rows [i0, i1) as a run to solve: the run itself when that is all of it, else `slice`."""
+        return self if (i0, i1) == (0, len(self.imu)) else self.slice(i0, i1)
 
     def validated(self, source: str = "run") -> Run:
         """A copy with every table checked and cleaned (see `ahrsref.datasets.validate`)."""
@@ -225,6 +227,33 @@ class Run:
         )
 
 
+class RunLike(Protocol):
+    """What an estimator solving a run window by window needs of it: a `Run`, or
+    `ahrsref.datasets.stream.RunSource` (a run folder read window by window)."""
+
+    @property
+    def meta(self) -> dict[str, Any]: ...
+    @property
+    def aiding(self) -> dict[str, pd.DataFrame]: ...
+    @property
+    def name(self) -> str: ...
+    @property
+    def t_s(self) -> np.ndarray: ...
+    @property
+    def duration_s(self) -> float: ...
+    @property
+    def sample_rate_hz(self) -> float: ...
+    def window(self, i0: int, i1: int) -> Run: ...
+
+
+def margin_rows(t: np.ndarray, lo: float, hi: float) -> tuple[int, int]:
+    """Rows [a, b) of a stream stamped ``t`` that cover [lo, hi] with a margin for
+    interpolation: 1 s, and at least one sample beyond each end."""
+    a = min(int(np.searchsorted(t, lo - 1.0)), max(int(np.searchsorted(t, lo, side="right")) - 1, 0))
+    b = max(int(np.searchsorted(t, hi + 1.0)), int(np.searchsorted(t, hi)) + 1)
+    return a, b
+
+
 def check_name(name: str, kind: str) -> str:
     """A table name usable as a file name (letters, digits, ``_ . -``)."""
     if not _NAME_RE.match(name) or len(name) > 100:
@@ -236,11 +265,16 @@ def check_name(name: str, kind: str) -> str:
 def _read_parquet(path: Path) -> pd.DataFrame:
     try:
         return pd.read_parquet(path, engine="pyarrow")
-    except FileNotFoundError:
-        raise InputError(f"{path}: file not found") from None
     except Exception as exc:  # pyarrow raises several types for damaged files
-        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise InputError(f"{path}: not a readable Parquet file ({first})") from None
+        raise parquet_error(path, exc) from None
+
+
+def parquet_error(path: Path, exc: Exception) -> InputError:
+    """The one line for a Parquet file that could not be read."""
+    if isinstance(exc, FileNotFoundError):
+        return InputError(f"{path}: file not found")
+    first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    return InputError(f"{path}: not a readable Parquet file ({first})")
 
 
 def read_meta(run_dir: str | os.PathLike[str]) -> dict[str, Any]:
@@ -289,8 +323,14 @@ def read_run(run_dir: str | os.PathLike[str]) -> Run:
     return Run(imu=imu, meta=meta, mag=mag, attitude=attitude, aiding=aiding, scored=scored)
 
 
+#: Rows per Parquet row group in the tables a run folder is written with: a
+#: window of a long log (`ahrsref.datasets.stream`) then decodes little
+#: beyond its own rows (131072 rows: 22 min at 100 Hz).
+ROW_GROUP_ROWS = 131072
+
+
 def _write_table(df: pd.DataFrame, path: Path) -> None:
-    df.reset_index(drop=True).to_parquet(path, engine="pyarrow", index=False)
+    df.reset_index(drop=True).to_parquet(path, engine="pyarrow", index=False, row_group_size=ROW_GROUP_ROWS)
 
 
 def write_run(run: Run, run_dir: str | os.PathLike[str]) -> Path:

@@ -72,7 +72,11 @@ def find_gaps(t_s: np.ndarray, factor: float = GAP_FACTOR) -> list[tuple[float, 
 
 def check_time(df: pd.DataFrame, source: str, warn_gaps: bool = True, min_rows: int = 2) -> None:
     """``t`` finite, strictly increasing, no duplicates, ``min_rows`` or more; warn about gaps."""
-    t = df["t"].to_numpy(dtype=np.float64)
+    check_time_values(df["t"].to_numpy(dtype=np.float64), source, warn_gaps, min_rows)
+
+
+def check_time_values(t: np.ndarray, source: str, warn_gaps: bool = True, min_rows: int = 2) -> None:
+    """`check_time` on the time stamps themselves (a table read in chunks gives only those)."""
     if len(t) < min_rows:
         raise InputError(f"{source}: only {len(t)} row(s) (expected at least {min_rows})")
     bad = ~np.isfinite(t)
@@ -102,7 +106,7 @@ def check_time(df: pd.DataFrame, source: str, warn_gaps: bool = True, min_rows: 
                 f"{source}: {len(gaps)} gap(s) longer than {GAP_FACTOR:g} x the median interval "
                 f"({float(np.median(dt)):.4g} s): {listed}{more}",
                 AhrsrefWarning,
-                stacklevel=2,
+                stacklevel=3,
             )
 
 
@@ -126,33 +130,41 @@ def drop_nan_rows(df: pd.DataFrame, columns: Sequence[str], source: str) -> pd.D
     n_bad = int(bad.sum())
     if n_bad == 0:
         return df
-    frac = n_bad / len(df)
-    col = columns[int(np.argmax(~np.isfinite(values[bad]).any(axis=0)))]
+    nan_rows_verdict(n_bad, len(df), columns[int(np.argmax(~np.isfinite(values[bad]).any(axis=0)))], source)
+    return df.loc[~bad].reset_index(drop=True)
+
+
+def nan_rows_verdict(n_bad: int, n_rows: int, first_column: str, source: str) -> None:
+    """`drop_nan_rows`'s rule on the counts: an error above `MAX_NAN_FRACTION`, else a warning.
+    ``first_column``: the first column (in table order) with a NaN or inf among the bad rows."""
+    frac = n_bad / n_rows
     if frac > MAX_NAN_FRACTION:
         raise InputError(
-            f"{source}: {n_bad} of {len(df)} rows ({100 * frac:.1f} %) have NaN or inf values "
-            f"(first in column {col!r}); at most {100 * MAX_NAN_FRACTION:g} % can be dropped"
+            f"{source}: {n_bad} of {n_rows} rows ({100 * frac:.1f} %) have NaN or inf values "
+            f"(first in column {first_column!r}); at most {100 * MAX_NAN_FRACTION:g} % can be dropped"
         )
     warnings.warn(
-        f"{source}: dropped {n_bad} row(s) with NaN or inf values (first in column {col!r})",
+        f"{source}: dropped {n_bad} row(s) with NaN or inf values (first in column {first_column!r})",
         AhrsrefWarning,
-        stacklevel=2,
+        stacklevel=3,
     )
-    return df.loc[~bad].reset_index(drop=True)
 
 
 def check_imu_units(df: pd.DataFrame, source: str) -> None:
     """Gyro in rad/s (not deg/s), accelerometer in m/s^2 (not g)."""
-    gyro = df[["gx", "gy", "gz"]].to_numpy(dtype=np.float64)
-    rate = np.linalg.norm(gyro, axis=1)
+    check_imu_unit_values(np.linalg.norm(df[["gx", "gy", "gz"]].to_numpy(dtype=np.float64), axis=1),
+                          np.linalg.norm(df[["ax", "ay", "az"]].to_numpy(dtype=np.float64), axis=1), source)
+
+
+def check_imu_unit_values(rate: np.ndarray, acc_norm: np.ndarray, source: str) -> None:
+    """`check_imu_units` on the per-sample norms |omega| and |a| (what a chunked read keeps)."""
     p999 = float(np.quantile(rate, 0.999))
     if p999 > GYRO_DEG_S_THRESHOLD_RAD_S:
         raise InputError(
             f"{source}: gyro columns gx, gy, gz look like deg/s (99.9th percentile of |omega| "
             f"{p999:.1f}), expected rad/s; convert, or give gyro_unit = \"deg/s\" in the import map"
         )
-    acc = df[["ax", "ay", "az"]].to_numpy(dtype=np.float64)
-    med = float(np.median(np.linalg.norm(acc, axis=1)))
+    med = float(np.median(acc_norm))
     if ACCEL_G_RANGE[0] <= med <= ACCEL_G_RANGE[1]:
         raise InputError(
             f"{source}: accelerometer columns ax, ay, az look like g (median |a| {med:.3f}), "
@@ -178,8 +190,12 @@ def likely_mag_unit(median_norm: float) -> str:
 
 def check_mag_units(df: pd.DataFrame, source: str) -> None:
     """Magnetometer median norm within `MAG_UT_RANGE` uT."""
-    mag = df[["mx", "my", "mz"]].to_numpy(dtype=np.float64)
-    med = float(np.median(np.linalg.norm(mag, axis=1)))
+    check_mag_unit_values(np.linalg.norm(df[["mx", "my", "mz"]].to_numpy(dtype=np.float64), axis=1), source)
+
+
+def check_mag_unit_values(norm: np.ndarray, source: str) -> None:
+    """`check_mag_units` on the per-sample norms |m|."""
+    med = float(np.median(norm))
     if not MAG_UT_RANGE[0] <= med <= MAG_UT_RANGE[1]:
         raise InputError(
             f"{source}: magnetometer columns mx, my, mz have median norm {med:.4g}, expected "
@@ -208,8 +224,12 @@ def validate_mag(df: pd.DataFrame, source: str) -> pd.DataFrame:
     return _validate_sensor(df, MAG_COLUMNS, source, check_mag_units)
 
 
-def validate_attitude(df: pd.DataFrame, source: str) -> pd.DataFrame:
-    """The checked attitude table; NaN quaternion rows (no reference) are kept."""
+def validate_attitude(df: pd.DataFrame, source: str, chunk: bool = False) -> pd.DataFrame:
+    """The checked attitude table; NaN quaternion rows (no reference) are kept.
+
+    ``chunk``: ``df`` is one piece of a table written piece by piece: one row
+    is enough and it may hold no finite quaternion (the writer checks the whole).
+    """
     require_columns(df, ATTITUDE_COLUMNS, source)
     sig = [c for c in SIGMA_COLUMNS if c in df.columns]
     if sig and len(sig) != 3:
@@ -220,19 +240,20 @@ def validate_attitude(df: pd.DataFrame, source: str) -> pd.DataFrame:
     df = df.loc[:, cols + extra].copy()
     for c in cols:
         df[c] = df[c].astype(np.float64)
-    check_time(df, source, warn_gaps=False)
+    check_time(df, source, warn_gaps=False, min_rows=1 if chunk else 2)
     q = df[list(QUAT_COLUMNS)].to_numpy()
     finite = np.isfinite(q).all(axis=1)
-    if not finite.any():
+    if not finite.any() and not chunk:
         raise InputError(f"{source}: no finite quaternion (columns qw, qx, qy, qz are all NaN)")
-    norm = np.linalg.norm(q[finite], axis=1)
-    worst = int(np.argmax(np.abs(norm - 1.0)))
-    if abs(norm[worst] - 1.0) > QUAT_NORM_TOLERANCE:
-        row = int(np.flatnonzero(finite)[worst])
-        raise InputError(
-            f"{source}: quaternion at row {row} has norm {norm[worst]:.6g}, expected unit "
-            "quaternions (qw, qx, qy, qz), scalar first"
-        )
+    if finite.any():
+        norm = np.linalg.norm(q[finite], axis=1)
+        worst = int(np.argmax(np.abs(norm - 1.0)))
+        if abs(norm[worst] - 1.0) > QUAT_NORM_TOLERANCE:
+            row = int(np.flatnonzero(finite)[worst])
+            raise InputError(
+                f"{source}: quaternion at row {row} has norm {norm[worst]:.6g}, expected unit "
+                "quaternions (qw, qx, qy, qz), scalar first"
+            )
     if sig:
         s = df[sig].to_numpy()
         if (s[np.isfinite(s)] < 0).any():

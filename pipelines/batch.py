@@ -210,8 +210,8 @@ def _smooth(task: dict[str, Any]) -> dict[str, Any]:
 
     done = smooth_run(task["run_dir"], None, task["options"].params, task["options"].model)
     res = done.result
-    duration, samples = _span(res.t_s)
-    sig = np.degrees(np.nanmedian(res.sigma_rpy_rad, axis=0))
+    duration, samples = res.duration_s, res.samples
+    sig = np.degrees(res.median_sigma_rpy_rad)
     return {"duration_s": duration, "samples": samples, "model": res.model, "iterations": int(res.iterations),
             "heading": res.heading_reference, "sigma_roll_deg": float(sig[0]), "sigma_pitch_deg": float(sig[1]),
             "sigma_yaw_deg": float(sig[2]), "outputs": str(done.path)}

@@ -47,7 +47,7 @@ def demo_markdown(cal: CalibrateRunResult, smoothed: SmoothRunResult, report: Pa
     """The report's sections on the calibration (tumbled run) and the smoothed reference (FMS run)."""
     m = cal.calibration.mag
     result = smoothed.result
-    sig = np.degrees(np.nanmedian(result.sigma_rpy_rad, axis=0))
+    sig = np.degrees(result.median_sigma_rpy_rad)
     lines = ["", "## Magnetometer calibration (the tumbled calibration run)", "",
              f"- fit: {m.fit}, coverage {m.coverage} (spread {m.spread:.3f})",
              f"- hard iron [uT]: {np.round(m.hard_iron_ut, 2).tolist()} "
@@ -57,7 +57,7 @@ def demo_markdown(cal: CalibrateRunResult, smoothed: SmoothRunResult, report: Pa
              f"{m.residual_pct:.2f} % calibrated", ""]
     lines += [f"![{p.stem}]({p.relative_to(report).as_posix()})" for p in cal.plots]
     lines += ["", "## The smoothed reference (the FMS run, calibration applied)", "",
-              f"- model {result.model}, {result.keyframe_t_s.size} keyframes, {result.iterations} iterations",
+              f"- model {result.model}, {result.keyframes} keyframes, {result.iterations} iterations",
               f"- median sigma roll / pitch / yaw: {sig[0]:.3f} / {sig[1]:.3f} / {sig[2]:.3f} deg"]
     return lines
 

@@ -14,29 +14,35 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ahrsref.atomic import write_text
-from ahrsref.datasets.run import read_run, write_attitude
+from ahrsref.datasets.stream import attitude_writer, open_run
 from ahrsref.pipelines.inputs import run_calibration
-from ahrsref.smoother import SmootherParams, SmootherResult, smooth
+from ahrsref.smoother import SmootherParams, SmootherSummary, smooth_stream
 
 
 @dataclass
 class SmoothRunResult:
-    """The smoother's result, the table it was written to and the calibration file used (None: none)."""
+    """The smoother's summary, the table it was written to and the calibration file used (None: none)."""
 
-    result: SmootherResult
+    result: SmootherSummary
     path: Path
     calibration_path: Path | None
 
 
 def smooth_run(run_dir: str | os.PathLike[str], calibration: str | os.PathLike[str] | None = None,
                params: SmootherParams | None = None, model: str = "auto") -> SmoothRunResult:
-    """Smooth ``run_dir`` with its calibration (``calibration``, else RUN/calibration.json when it exists)."""
-    run = read_run(run_dir)
+    """Smooth ``run_dir`` with its calibration (``calibration``, else RUN/calibration.json when it exists).
+
+    The run is read and the table written window by window (`ahrsref.datasets.stream`,
+    `ahrsref.smoother.smooth_stream`): peak memory is that of one window, not of the log.
+    """
+    source = open_run(run_dir)
     cal, cal_path = run_calibration(run_dir, calibration)
-    result = smooth(run, params or SmootherParams(), cal, model=model)
-    out = write_attitude(run_dir, "smoothed", result.table())
-    record_heading(run_dir, result.heading_reference)
-    return SmoothRunResult(result=result, path=out, calibration_path=cal_path)
+    with attitude_writer(run_dir, "smoothed") as write:
+        summary = smooth_stream(source, lambda piece: write(piece.table()), params or SmootherParams(), cal,
+                                model=model)
+    record_heading(run_dir, summary.heading_reference)
+    return SmoothRunResult(result=summary, path=Path(run_dir) / "attitude" / "smoothed.parquet",
+                           calibration_path=cal_path)
 
 
 def record_heading(run_dir: str | os.PathLike[str], heading_reference: str) -> None:

@@ -9,10 +9,10 @@ setup, windows, graph (factor families), initial, rounds, solve, result, parts.
 """
 
 from ahrsref.smoother.attitude import smooth_attitude
-from ahrsref.smoother.nav import choose_model, smooth, smooth_nav
+from ahrsref.smoother.nav import choose_model, smooth, smooth_nav, smooth_stream
 from ahrsref.smoother.params import SmootherParams, load_params
-from ahrsref.smoother.result import SmootherResult
+from ahrsref.smoother.result import SmootherResult, SmootherSummary
 from ahrsref.smoother.solve import SolverError
 
-__all__ = ["SmootherParams", "SmootherResult", "SolverError", "choose_model", "load_params", "smooth",
-           "smooth_attitude", "smooth_nav"]
+__all__ = ["SmootherParams", "SmootherResult", "SmootherSummary", "SolverError", "choose_model", "load_params",
+           "smooth", "smooth_attitude", "smooth_nav", "smooth_stream"]

@@ -53,7 +53,7 @@ import numpy as np
 
 from ahrsref.calibration.model import Calibration, as_calibration
 from ahrsref.calibration.streams import prepare_streams
-from ahrsref.datasets.run import Run
+from ahrsref.datasets.run import Run, RunLike
 from ahrsref.geometry import matrix_to_quat
 from ahrsref.smoother import graph as gf
 from ahrsref.smoother.heading import HEADING_MAGNETIC, HEADING_RELATIVE, HeadingStart, gauge_rotation, yaw_prior_rot3
@@ -257,7 +257,7 @@ def solve_attitude_part(run: Run, params: SmootherParams, calibration: Calibrati
     return attitude_result(setup, solve_rounds(setup, params), params)
 
 
-def smooth_attitude(run: Run, params: SmootherParams | None = None,
+def smooth_attitude(run: RunLike, params: SmootherParams | None = None,
                     calibration: Calibration | dict[str, Any] | None = None) -> SmootherResult:
     """Smooth ``run`` with the attitude model; never reads an attitude table.
 

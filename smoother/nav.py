@@ -73,6 +73,7 @@ the bias the vibration shifts; the step took its total RMS from 1.76 to 1.51 deg
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -81,7 +82,7 @@ import numpy as np
 
 from ahrsref.calibration.model import Calibration, as_calibration
 from ahrsref.calibration.streams import SensorStreams
-from ahrsref.datasets.run import Run
+from ahrsref.datasets.run import Run, RunLike
 from ahrsref.geometry import matrix_to_quat, quat_to_matrix
 from ahrsref.smoother import graph as gf
 from ahrsref.smoother.aiding import (
@@ -92,13 +93,19 @@ from ahrsref.smoother.aiding import (
     dvl_samples,
     position_fixes,
 )
-from ahrsref.smoother.attitude import attitude_result, part_setup, smooth_attitude, solve_rounds
+from ahrsref.smoother.attitude import (
+    attitude_result,
+    part_setup,
+    smooth_attitude,
+    solve_attitude_part,
+    solve_rounds,
+)
 from ahrsref.smoother.heading import HEADING_RELATIVE, HeadingStart, yaw_prior_pose3
 from ahrsref.smoother.integration import dead_reckoning, dense_attitude, keyframe_owner
 from ahrsref.smoother.keys import B, V, X
 from ahrsref.smoother.params import SmootherParams
-from ahrsref.smoother.parts import smooth_in_parts
-from ahrsref.smoother.result import SmootherResult, interp_columns, rpy_sigma
+from ahrsref.smoother.parts import smooth_in_parts, stream_in_parts
+from ahrsref.smoother.result import SmootherResult, SmootherSummary, interp_columns, rpy_sigma
 from ahrsref.smoother.setup import bias_nodes
 from ahrsref.smoother.solve import (
     NAV_DIMS,
@@ -115,10 +122,10 @@ from ahrsref.smoother.vibration import vibration_power, vibration_step_sigma
 from ahrsref.smoother.windows import window_averages
 from ahrsref.timeseries import RestThresholds, rest_mask
 
-__all__ = ["choose_model", "smooth", "smooth_nav", "solve_nav_part"]
+__all__ = ["choose_model", "smooth", "smooth_nav", "smooth_stream", "solve_nav_part"]
 
 
-def choose_model(run: Run, requested: str) -> str:
+def choose_model(run: RunLike, requested: str) -> str:
     """``attitude`` or ``nav`` for ``requested`` = attitude | nav | auto.
 
     auto: ``nav`` when the run has DVL or position aiding (aiding/dvl,
@@ -442,9 +449,11 @@ def solve_nav(inp: NavInputs, params: SmootherParams) -> tuple[Any, Any, int, fl
     return values, graph, iterations, initial_error, float(graph.error(values)), free_r
 
 
-def _nav_weak_priors(values: Any, n_kf: int, n_nodes: int, params: SmootherParams) -> Any:
+def _nav_weak_priors(values: Any, n_kf: int, n_nodes: int, params: SmootherParams, position_scale: float = 1.0) -> Any:
+    """Weak priors on every state; the positions' sigma is ``nav_weak_position_m`` x ``position_scale``."""
     def add(g: Any) -> None:
-        pose_sigma = gtsam.noiseModel.Diagonal.Sigmas(np.r_[[10.0] * 3, [params.nav_weak_position_m] * 3])
+        pose_sigma = gtsam.noiseModel.Diagonal.Sigmas(
+            np.r_[[10.0] * 3, [params.nav_weak_position_m * position_scale] * 3])
         for k in range(n_kf):
             g.add(gtsam.PriorFactorPose3(X(k), values.atPose3(X(k)), pose_sigma))
             g.add(gtsam.PriorFactorVector(V(k), values.atVector(V(k)), gtsam.noiseModel.Isotropic.Sigma(3, 1e3)))
@@ -482,7 +491,8 @@ def solve_nav_part(run: Run, params: SmootherParams, calibration: Calibration, b
         # without a heading the last bias states' marginals were indeterminate (fms 60 s): weak priors at once
         graph = gtsam.NonlinearFactorGraph(graph)
         weak(graph)
-    marg = marginals(graph, values, weak, s.name)
+    # the second regulariser: positions at a tenth of nav_weak_position_m (`RobustMarginals`)
+    marg = marginals(graph, values, [weak, _nav_weak_priors(values, n_kf, inp.n_nodes, params, 0.1)], s.name)
     cov = marginal_blocks(marg, [X(k) for k in range(n_kf)], 0, 3, "smooth: nav sigma")  # Pose3: rotation first
     if params.evidence_window_s > 0 and first.heading_reference != HEADING_RELATIVE:
         cov = cov * variance_factor(graph, values, final_error)
@@ -526,15 +536,24 @@ def _aided_heading_evidence(widened: SmootherResult, inp: NavInputs, r_kf: np.nd
     return replace(widened, sigma_rpy_rad=sig)
 
 
-def smooth_nav(run: Run, params: SmootherParams | None = None,
+def smooth_nav(run: RunLike, params: SmootherParams | None = None,
                calibration: Calibration | dict[str, Any] | None = None) -> SmootherResult:
     """Smooth ``run`` with the navigation model (gaps and long runs as `smooth_attitude`)."""
     return smooth_in_parts(run, params or SmootherParams(), as_calibration(calibration), solve_nav_part)
 
 
-def smooth(run: Run, params: SmootherParams | None = None,
+def smooth(run: RunLike, params: SmootherParams | None = None,
            calibration: Calibration | dict[str, Any] | None = None, model: str = "auto") -> SmootherResult:
     """Smooth ``run`` with ``model`` = attitude | nav | auto (see `choose_model`)."""
     if choose_model(run, model) == "nav":
         return smooth_nav(run, params, calibration)
     return smooth_attitude(run, params, calibration)
+
+
+def smooth_stream(run: RunLike, sink: Callable[[SmootherResult], None], params: SmootherParams | None = None,
+                  calibration: Calibration | dict[str, Any] | None = None, model: str = "auto") -> SmootherSummary:
+    """`smooth`, each window's kept rows handed to ``sink`` in time order as they are solved
+    (`ahrsref.smoother.parts.stream_in_parts`): for a run read window by window
+    (`ahrsref.datasets.stream.RunSource`) memory is bounded by a window, not by the log."""
+    solve = solve_nav_part if choose_model(run, model) == "nav" else solve_attitude_part
+    return stream_in_parts(run, params or SmootherParams(), as_calibration(calibration), solve, sink)

@@ -274,7 +274,8 @@ class SmootherParams:
         doc="when the navigation model's covariance is numerically indeterminate (an unaided horizontal "
             "position over a long run: the position chain's condition number grows with its length "
             "squared), the sigma of the per-keyframe position priors the fallback adds (900 s of simulated "
-            "mission needed it; on 300 s, where both work, the attitude sigma moved by under 0.02 %)")
+            "mission needed it; on 300 s, where both work, the attitude sigma moved by under 0.02 %); when "
+            "that is not enough either, a tenth of it (`ahrsref.smoother.solve.RobustMarginals`)")
     nav_gravity_sigma_rad: float = param(
         0.01, unit="rad", lo=1e-5, hi=10.0,
         doc="sigma of the navigation model's weak gravity factors (without them BROAD inclination was "

@@ -19,18 +19,18 @@ from __future__ import annotations
 
 import itertools
 import warnings
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from ahrsref.calibration.model import Calibration
-from ahrsref.datasets.run import Run
+from ahrsref.datasets.run import Run, RunLike
 from ahrsref.errors import AhrsrefWarning, InputError
 from ahrsref.progress import progress
 from ahrsref.smoother.heading import HEADING_RELATIVE, HeadingStart
 from ahrsref.smoother.params import SmootherParams
-from ahrsref.smoother.result import SmootherResult, concat, nan_result
+from ahrsref.smoother.result import SmootherResult, SmootherSummary, concat, nan_result, trim
 
 #: Most keyframes one window may hold: the navigation model has two variables a
 #: keyframe, and GTSAM's COLAMD ordering (which Marginals uses) overflows the
@@ -53,7 +53,7 @@ class Window:
     part: int
 
 
-def plan_windows(run: Run, params: SmootherParams) -> list[Window]:
+def plan_windows(run: RunLike, params: SmootherParams) -> list[Window]:
     """The windows of ``run`` in time order (see the module docs)."""
     t = run.t_s
     cuts = np.flatnonzero(np.diff(t) > params.gap_split_s) + 1
@@ -76,56 +76,89 @@ def plan_windows(run: Run, params: SmootherParams) -> list[Window]:
     return windows
 
 
-def smooth_in_parts(run: Run, params: SmootherParams, calibration: Calibration,
-                    solve_part: PartSolver) -> SmootherResult:
-    """Solve ``run`` window by window with ``solve_part`` and stitch the results."""
+def solve_windows(run: RunLike, params: SmootherParams, calibration: Calibration,
+                  solve_part: PartSolver) -> Iterator[tuple[SmootherResult, int]]:
+    """Solve ``run`` window by window; yield each window's kept rows (`trim`) and its part.
+
+    A relative heading's sigma is raised to its running maximum within each part
+    (`_never_falls`) before the piece is yielded.
+    """
     t = run.t_s
     shortest = max(params.gravity_window_s, 2.0 / params.keyframe_rate_hz)
     if run.duration_s < shortest:
         raise InputError(f"{run.name}: {run.duration_s:.3f} s of IMU data is too short to smooth (at least "
                          f"{shortest:g} s: one gravity window, gravity_window_s)")
     windows = plan_windows(run, params)
-    parts: list[tuple[SmootherResult, int, int]] = []
     bias_prev: np.ndarray | None = None
     heading_prev: HeadingStart | None = None
+    ceiling = -np.inf
     for w, win in enumerate(progress(windows, "smooth: windows", total=len(windows), unit="window")):
         a, b, s0, e0 = win.keep_from, win.keep_to, win.solve_from, win.solve_to
+        if w == 0 or windows[w - 1].part != win.part:
+            ceiling = -np.inf
         if s0 is None or e0 is None:
             warnings.warn(f"{run.name}: {t[b - 1] - t[a]:.2f} s between gaps is too short to smooth; "
                           "left NaN", AhrsrefWarning, stacklevel=2)
-            parts.append((nan_result(t[a:b]), 0, b - a))
             bias_prev, heading_prev = None, None
+            yield nan_result(t[a:b]), win.part
             continue
-        sub_run = run if (s0, e0) == (0, t.size) else run.slice(s0, e0)
-        res = solve_part(sub_run, params, calibration, bias_prev, heading_prev)
-        parts.append((res, a - s0, b - s0))
+        res = solve_part(run.window(s0, e0), params, calibration, bias_prev, heading_prev)
         nxt = windows[w + 1] if w + 1 < len(windows) else None
         # the next window of the same part starts inside this one: hand over the bias (and a relative heading) there
         bias_prev, heading_prev = None, None
         if nxt is not None and nxt.part == win.part and nxt.solve_from is not None:
             i = min(nxt.solve_from - s0, e0 - s0 - 1)
-            bias_prev = res.gyro_bias_rad_s[i]
+            bias_prev = res.gyro_bias_rad_s[i].copy()
             if res.heading_reference == HEADING_RELATIVE:
                 heading_prev = HeadingStart(res.q_nb_wxyz[i].copy(), float(res.sigma_rpy_rad[i, 2]),
                                             float(np.max(res.gyro_bias_sigma_rad_s[i])))
-    out = concat(parts, t)
-    if out.heading_reference == HEADING_RELATIVE:
-        _relative_sigma_never_falls(out, windows)
-    return out
+        piece = trim(res, a - s0, b - s0)
+        del res
+        if piece.heading_reference == HEADING_RELATIVE:
+            ceiling = _never_falls(piece.sigma_rpy_rad[:, 2], ceiling)
+        yield piece, win.part
 
 
-def _relative_sigma_never_falls(res: SmootherResult, windows: list[Window]) -> None:
+def _never_falls(col: np.ndarray, ceiling: float) -> float:
     """A relative heading's sigma is its uncertainty against the part's start, which only grows
     with time; the hand-over between windows keeps the yaw and bias sigmas but not their
-    correlation, so a window can start a little below where the last one ended. Within each
-    part, sigma_yaw is raised to its running maximum (in place)."""
-    for part in sorted({w.part for w in windows}):
-        rows = [w for w in windows if w.part == part]
-        a, b = rows[0].keep_from, rows[-1].keep_to
-        col = res.sigma_rpy_rad[a:b, 2]
-        finite = np.isfinite(col)
-        if finite.any():
-            col[finite] = np.maximum.accumulate(col[finite])
+    correlation, so a window can start a little below where the last one ended. ``col``
+    (a piece's sigma_yaw, in place) is raised to its running maximum, starting from
+    ``ceiling`` (the part's maximum so far); returns the new maximum."""
+    finite = np.isfinite(col)
+    if finite.any():
+        col[finite] = np.maximum.accumulate(np.maximum(col[finite], ceiling))
+        return float(col[finite][-1])
+    return ceiling
+
+
+def smooth_in_parts(run: RunLike, params: SmootherParams, calibration: Calibration,
+                    solve_part: PartSolver) -> SmootherResult:
+    """Solve ``run`` window by window with ``solve_part`` and stitch the results."""
+    return concat([piece for piece, _ in solve_windows(run, params, calibration, solve_part)], run.t_s)
+
+
+def stream_in_parts(run: RunLike, params: SmootherParams, calibration: Calibration, solve_part: PartSolver,
+                    sink: Callable[[SmootherResult], None]) -> SmootherSummary:
+    """As `smooth_in_parts`, but each window's kept rows go to ``sink`` as they are solved
+    (in time order) and only a summary is kept: memory is bounded by a window."""
+    light: list[SmootherResult] = []
+    rows: list[int] = []
+    sigmas: list[np.ndarray] = []
+    bias_sum, bias_count = np.zeros(3), np.zeros(3, dtype=np.int64)
+    for piece, _ in solve_windows(run, params, calibration, solve_part):
+        sink(piece)
+        rows.append(int(piece.t_s.size))
+        sigmas.append(piece.sigma_rpy_rad)
+        finite = np.isfinite(piece.gyro_bias_rad_s)
+        bias_sum += np.where(finite, piece.gyro_bias_rad_s, 0.0).sum(axis=0)
+        bias_count += finite.sum(axis=0)
+        light.append(replace(piece, t_s=piece.t_s[[0, -1]].copy(), q_nb_wxyz=_EMPTY, sigma_rpy_rad=_EMPTY,
+                             gyro_bias_rad_s=_EMPTY, gyro_bias_sigma_rad_s=_EMPTY, sigma_marginal_rpy_rad=None))
+    return SmootherSummary.of_pieces(light, rows, np.concatenate(sigmas), bias_sum, bias_count)
+
+
+_EMPTY = np.zeros((0, 3))
 
 
 def window_spans(t: np.ndarray, a: int, b: int, window_s: float,

@@ -7,7 +7,8 @@ ZYX Euler Jacobian, interpolated linearly between keyframes.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import warnings
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -121,34 +122,105 @@ def nan_result(t: np.ndarray) -> SmootherResult:
                           iterations=0, initial_error=0.0, final_error=0.0, speed_source="none")
 
 
-def concat(parts: list[tuple[SmootherResult, int, int]], t: np.ndarray) -> SmootherResult:
-    """Join (result, first, last) pieces: rows first..last-1 of each result, in order."""
+#: Per-sample fields of `SmootherResult` (rows of the run), the rest are the run's.
+PER_SAMPLE = ("t_s", "q_nb_wxyz", "sigma_rpy_rad", "gyro_bias_rad_s", "gyro_bias_sigma_rad_s",
+              "sigma_marginal_rpy_rad")
+
+
+def trim(res: SmootherResult, a: int, b: int) -> SmootherResult:
+    """Rows a..b-1 of ``res`` (copies: the window's arrays can go), keyframes inside them."""
+    rows: dict[str, Any] = {name: None if getattr(res, name) is None else getattr(res, name)[a:b].copy()
+                            for name in PER_SAMPLE}
+    kf = res.keyframe_t_s
+    inside = kf[(kf >= res.t_s[a]) & (kf <= res.t_s[b - 1])] if b > a else kf[:0]
+    return replace(res, keyframe_t_s=inside.copy(), **rows)
+
+
+def join_info(pieces: list[SmootherResult], rows: list[int]) -> dict[str, Any]:
+    """The run-level fields of pieces (``rows`` samples each) joined in order: sums of the
+    iterations and errors, the first speed source found, the longest piece's fitted
+    quantities, the first piece's starting bias and noise, relative if any piece is."""
+    longest = pieces[int(np.argmax(rows))]
+    return {
+        "iterations": sum(r.iterations for r in pieces),
+        "initial_error": sum(r.initial_error for r in pieces),
+        "final_error": sum(r.final_error for r in pieces),
+        "speed_source": next((r.speed_source for r in pieces if r.speed_source != "none"), "none"),
+        "hard_iron_ut": longest.hard_iron_ut, "field_n_ut": longest.field_n_ut,
+        "hard_iron_sigma_ut": longest.hard_iron_sigma_ut, "gyro_matrix": longest.gyro_matrix,
+        "lever_arm_m": longest.lever_arm_m, "model": longest.model,
+        "gyro_noise_rad_s_rthz": longest.gyro_noise_rad_s_rthz,
+        "gyro_noise_measured_rad_s_rthz": pieces[0].gyro_noise_measured_rad_s_rthz,
+        "bias0_source": pieces[0].bias0_source, "mag_states": longest.mag_states,
+        "heading_reference": "relative" if any(r.heading_reference == "relative" for r in pieces) else "magnetic",
+    }
+
+
+def concat(pieces: list[SmootherResult], t: np.ndarray) -> SmootherResult:
+    """Join pieces already trimmed to the rows they keep (`trim`), in order."""
     def cat(name: str) -> np.ndarray:
-        return np.concatenate([getattr(r, name)[a:b] for r, a, b in parts])
+        return np.concatenate([getattr(r, name) for r in pieces])
 
     out = SmootherResult(
         t_s=t, q_nb_wxyz=cat("q_nb_wxyz"), sigma_rpy_rad=cat("sigma_rpy_rad"),
         gyro_bias_rad_s=cat("gyro_bias_rad_s"), gyro_bias_sigma_rad_s=cat("gyro_bias_sigma_rad_s"),
-        keyframe_t_s=np.concatenate([r.keyframe_t_s[(r.keyframe_t_s >= r.t_s[a]) & (r.keyframe_t_s <= r.t_s[b - 1])]
-                                     for r, a, b in parts]),
-        iterations=sum(r.iterations for r, _, _ in parts),
-        initial_error=sum(r.initial_error for r, _, _ in parts),
-        final_error=sum(r.final_error for r, _, _ in parts),
-        speed_source=next((r.speed_source for r, _, _ in parts if r.speed_source != "none"), "none"))
-    if any(r.sigma_marginal_rpy_rad is not None for r, _, _ in parts):
+        keyframe_t_s=cat("keyframe_t_s"), **join_info(pieces, [r.t_s.size for r in pieces]))
+    if any(r.sigma_marginal_rpy_rad is not None for r in pieces):
         out.sigma_marginal_rpy_rad = np.concatenate([
-            (r.sigma_marginal_rpy_rad if r.sigma_marginal_rpy_rad is not None else r.sigma_rpy_rad)[a:b]
-            for r, a, b in parts])
-    longest = max(parts, key=lambda p: p[2] - p[1])[0]
-    out.hard_iron_ut, out.field_n_ut = longest.hard_iron_ut, longest.field_n_ut
-    out.hard_iron_sigma_ut = longest.hard_iron_sigma_ut
-    out.gyro_matrix, out.lever_arm_m = longest.gyro_matrix, longest.lever_arm_m
-    out.model = longest.model
-    out.gyro_noise_rad_s_rthz = longest.gyro_noise_rad_s_rthz
-    out.gyro_noise_measured_rad_s_rthz = parts[0][0].gyro_noise_measured_rad_s_rthz
-    out.bias0_source, out.mag_states = parts[0][0].bias0_source, longest.mag_states
-    if any(r.heading_reference == "relative" for r, _, _ in parts):
-        out.heading_reference = "relative"
+            r.sigma_marginal_rpy_rad if r.sigma_marginal_rpy_rad is not None else r.sigma_rpy_rad for r in pieces])
     if out.q_nb_wxyz.shape[0] != t.size:  # pragma: no cover - a bug, not a user error
         raise AssertionError("stitched result does not cover the run")
     return out
+
+
+@dataclass(frozen=True)
+class SmootherSummary:
+    """What a smoothed run reports when its per-sample table went to disk piece by piece.
+
+    Attributes:
+        samples: rows smoothed; duration_s: their span [s]; keyframes: keyframe count.
+        median_sigma_rpy_rad: (3,) median roll, pitch, yaw sigma over the finite rows [rad].
+        mean_gyro_bias_rad_s: (3,) mean gyro bias over the finite rows [rad/s].
+        The rest: the run-level fields of `SmootherResult`, joined over the pieces (`join_info`).
+    """
+
+    samples: int
+    duration_s: float
+    keyframes: int
+    median_sigma_rpy_rad: np.ndarray
+    mean_gyro_bias_rad_s: np.ndarray
+    iterations: int
+    initial_error: float
+    final_error: float
+    speed_source: str
+    hard_iron_ut: np.ndarray
+    field_n_ut: np.ndarray
+    hard_iron_sigma_ut: np.ndarray
+    gyro_matrix: np.ndarray
+    lever_arm_m: np.ndarray
+    model: str
+    gyro_noise_rad_s_rthz: float
+    gyro_noise_measured_rad_s_rthz: float
+    bias0_source: str
+    mag_states: bool
+    heading_reference: str
+
+    @classmethod
+    def of(cls, res: SmootherResult) -> SmootherSummary:
+        """The summary of a whole result."""
+        return cls.of_pieces([res], [int(res.t_s.size)], res.sigma_rpy_rad, np.nansum(res.gyro_bias_rad_s, axis=0),
+                             np.sum(np.isfinite(res.gyro_bias_rad_s), axis=0))
+
+    @classmethod
+    def of_pieces(cls, pieces: list[SmootherResult], rows: list[int], sigma_rpy_rad: np.ndarray,
+                  bias_sum: np.ndarray, bias_count: np.ndarray) -> SmootherSummary:
+        """From pieces of ``rows`` rows each (their run-level fields and keyframes; their t_s
+        may be just the first and last stamp), every row's sigma (N, 3), and the finite bias
+        rows' sum and count per axis."""
+        with warnings.catch_warnings():  # an all-NaN column (nothing smoothed) gives NaN, as intended
+            warnings.simplefilter("ignore", RuntimeWarning)
+            median = np.nanmedian(sigma_rpy_rad, axis=0)
+            mean = np.where(bias_count > 0, bias_sum / np.maximum(bias_count, 1), np.nan)
+        return cls(samples=int(sigma_rpy_rad.shape[0]), duration_s=float(pieces[-1].t_s[-1] - pieces[0].t_s[0]),
+                   keyframes=sum(int(r.keyframe_t_s.size) for r in pieces), median_sigma_rpy_rad=median,
+                   mean_gyro_bias_rad_s=mean, **join_info(pieces, rows))

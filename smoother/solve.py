@@ -91,24 +91,72 @@ def gauss_newton(graph: Any, values: Any, max_iterations: int, relative_error_to
     return values, its
 
 
-def marginals(graph: Any, values: Any, weak_priors: Callable[[Any], None], where: str = "smoother") -> Any:
-    """``gtsam.Marginals``, falling back to a graph with very weak priors.
+class RobustMarginals:
+    """``gtsam.Marginals`` that fall back to graphs with very weak priors.
 
-    LM's damping solves graphs whose Hessian is nearly singular (a direction
-    only robust-down-weighted factors touch); ``Marginals`` then raises an
-    indeterminate-system error. ``weak_priors(graph)`` adds priors far weaker
-    than any data, so such a direction gets a large, honest sigma instead.
+    GTSAM's Cholesky calls a system indeterminate when, inside a clique, the
+    last diagonal entry of R is 2^18 times smaller than the one before it; it
+    raises at construction, or only when one key's marginal is asked for. The
+    navigation model without position aiding meets this: its horizontal
+    position drifts freely (a sigma of tens of metres at the end of a window)
+    while each IMU factor ties consecutive positions to 1e-4 m, so whether it
+    raises depends on where the window ends (fms, windows of 8990-9005
+    samples: 7 of 9 raised). ``regularisers`` are tried in order: each adds
+    priors far weaker than the data (``weak(graph)``) to a copy of the graph,
+    and the marginals are rebuilt there. Measured on those windows: priors of
+    10 m on the positions changed the rotation sigma by at most 0.1 % and
+    solved 7 of 9; 1 m solved all, at most 2.8 % from 10 m. A key whose own
+    marginal raises is first asked jointly with its neighbour (key - 1 or + 1),
+    which passes through another clique; then the next regulariser is tried.
     """
-    try:
-        return gtsam.Marginals(graph, values)
-    except RuntimeError:
-        regularised = gtsam.NonlinearFactorGraph(graph)
-        weak_priors(regularised)
+
+    def __init__(self, graph: Any, values: Any, regularisers: list[Callable[[Any], None]], where: str) -> None:
+        self.graph, self.values, self.where = graph, values, where
+        self.pending = list(regularisers)
         try:
-            return gtsam.Marginals(regularised, values)
-        except RuntimeError as exc:
-            raise SolverError(f"{where}: the covariance is indeterminate even with weak priors "
-                              f"({first_line(exc)})") from None
+            self.marg = gtsam.Marginals(graph, values)
+        except RuntimeError:
+            self._regularise()
+
+    def _regularise(self) -> None:
+        while self.pending:
+            regularised = gtsam.NonlinearFactorGraph(self.graph)
+            self.pending.pop(0)(regularised)
+            try:
+                self.marg = gtsam.Marginals(regularised, self.values)
+                return
+            except RuntimeError as exc:
+                last = exc
+                if not self.pending:
+                    raise SolverError(f"{self.where}: the covariance is indeterminate even with weak priors "
+                                      f"({first_line(last)})") from None
+        raise SolverError(f"{self.where}: the covariance is indeterminate even with weak priors")
+
+    def marginalCovariance(self, key: int) -> np.ndarray:
+        """The marginal covariance of ``key`` (see the class docs for the fallbacks)."""
+        while True:
+            try:
+                out: np.ndarray = self.marg.marginalCovariance(key)
+                return out
+            except RuntimeError as exc:
+                error = exc
+            symbol = gtsam.Symbol(key)
+            neighbour = key - 1 if symbol.index() > 0 else key + 1
+            if self.values.exists(neighbour):
+                try:
+                    joint: np.ndarray = self.marg.jointMarginalCovariance([key, neighbour]).at(key, key)
+                    return joint
+                except RuntimeError:
+                    pass
+            if not self.pending:
+                raise error
+            self._regularise()
+
+
+def marginals(graph: Any, values: Any, weak_priors: Callable[[Any], None] | list[Callable[[Any], None]],
+              where: str = "smoother") -> Any:
+    """`RobustMarginals` of ``graph`` at ``values`` (one regulariser, or a list tried in order)."""
+    return RobustMarginals(graph, values, weak_priors if isinstance(weak_priors, list) else [weak_priors], where)
 
 
 def variance_factor(graph: Any, values: Any, error: float) -> float:

@@ -4,12 +4,15 @@ parts that agree with the whole run away from it; windowed solves agree with the
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 import pytest
 
+from ahrsref.calibration.model import as_calibration
 from ahrsref.datasets.run import Run
 from ahrsref.errors import AhrsrefWarning
 from ahrsref.geometry import quat_angle, quat_conjugate, quat_multiply
-from ahrsref.smoother import SmootherParams, smooth_attitude
+from ahrsref.smoother import SmootherParams, smooth, smooth_attitude, smooth_stream
+from ahrsref.smoother.nav import solve_nav_part
 from ahrsref.smoother.parts import window_spans
 
 
@@ -60,3 +63,49 @@ def test_windowing_edge_cases_solve(sim):
         run = sim("fms", 5, duration).run
         res = smooth_attitude(run, params, cal)
         assert res.q_nb_wxyz.shape == (len(run.imu), 4) and np.isfinite(res.q_nb_wxyz).all(), duration
+
+
+@pytest.mark.parametrize("field", [True, False])
+def test_streamed_windows_equal_the_stitched_result(sim, true_calibration, field):
+    """`stream_in_parts` hands over the same rows `smooth_in_parts` stitches (a gap, four windows,
+    and without a field the relative sigma's running maximum carried from piece to piece)."""
+    run = sim("fms", 14, 200).run
+    keep = ~((run.t_s > 120.0) & (run.t_s < 122.0))
+    run = Run(imu=run.imu[keep].reset_index(drop=True), meta=run.meta,
+              mag=run.mag.iloc[np.flatnonzero(keep)].reset_index(drop=True) if field else None, aiding=run.aiding)
+    params = SmootherParams(window_s=50.0, window_overlap_s=10.0)
+    cal = true_calibration(run)
+    with pytest.warns(AhrsrefWarning, match="gap"):
+        whole = smooth(run, params, cal, model="attitude")
+    pieces = []
+    with pytest.warns(AhrsrefWarning, match="gap"):
+        summary = smooth_stream(run, pieces.append, params, cal, model="attitude")
+    assert len(pieces) >= 5  # windows of both parts
+    got = pd.concat([p.table() for p in pieces], ignore_index=True)
+    np.testing.assert_array_equal(got.to_numpy(), whole.table().to_numpy())
+    assert summary.samples == whole.t_s.size and summary.keyframes == whole.keyframe_t_s.size
+    assert summary.iterations == whole.iterations and summary.heading_reference == whole.heading_reference
+    np.testing.assert_allclose(summary.median_sigma_rpy_rad, np.nanmedian(whole.sigma_rpy_rad, axis=0), rtol=0,
+                               atol=1e-15)
+    np.testing.assert_allclose(summary.mean_gyro_bias_rad_s, np.nanmean(whole.gyro_bias_rad_s, axis=0), rtol=0,
+                               atol=1e-12)  # rad/s: far below 1 deg/h (4.8e-6 rad/s)
+    if not field:
+        yaw = got["sigma_yaw"].to_numpy()
+        part0 = yaw[got["t"].to_numpy() < 120.0]
+        assert (np.diff(part0) >= 0).all()  # relative: never falls across the windows of a part
+
+
+@pytest.mark.parametrize("samples", [8997, 8998, 8999])
+def test_nav_marginals_where_the_window_ends_badly(sim, true_calibration, samples):
+    """The unaided navigation model's marginals on windows whose end made GTSAM call the
+    system indeterminate (fms, 90 s: 8997-8999 samples raised, 9001 did not) now solve,
+    with the rotation sigma finite and its heading sigma close to a neighbouring length's."""
+    full = sim("fms", 3, 95).run
+    run = Run(imu=full.imu, meta=full.meta, mag=full.mag,
+              aiding={k: v for k, v in full.aiding.items() if k not in ("dvl", "position")})
+    cal = true_calibration(run)
+    res = solve_nav_part(run.slice(0, samples), SmootherParams(), as_calibration(cal), None, None)
+    ok = solve_nav_part(run.slice(0, 9001), SmootherParams(), as_calibration(cal), None, None)
+    assert np.isfinite(res.sigma_rpy_rad).all() and np.isfinite(res.gyro_bias_sigma_rad_s).all()
+    mid = samples // 2
+    assert abs(res.sigma_rpy_rad[mid, 2] / ok.sigma_rpy_rad[mid, 2] - 1.0) < 0.05
