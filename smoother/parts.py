@@ -13,6 +13,14 @@ correlation is dropped, so the windows' sigma_yaw grows somewhat slower
 than one solve's (fms 180 s in 80 s windows: 5.8 vs 8.2 deg at the end). Parts too short to
 smooth are left NaN, with a warning; after a gap a part starts a new relative
 heading.
+
+`solve_windows` yields each window's kept rows as soon as it is solved;
+`smooth_in_parts` stitches them into one result, `stream_in_parts` hands them
+to a sink (``ahrsref smooth`` writes each as a row group of
+attitude/smoothed.parquet) and keeps only a summary. With a run read window
+by window (`ahrsref.datasets.stream.RunSource`) peak memory is then one
+window's, not the log's; what is kept per sample is the time stamp and the
+sigma for the summary's median (32 bytes).
 """
 
 from __future__ import annotations
