@@ -8,7 +8,8 @@ the attitude model (magnetometer heading only) and the navigation model (DVL,
 position fixes, depth, robust magnetometer factors). Printed: heading RMS over
 the disturbed span and over the whole run [deg], roll / pitch RMS [deg], and
 the median sigma_yaw over the span [deg], the share of samples within 3 sigma
-per axis (roll, pitch, heading) over the whole run, and the wall time. Also:
+per axis (roll, pitch, heading) over the span and over the whole run, and the
+wall time. Also:
 the navigation model without the DVL and the fixes (today's nav model on the
 same run) for the "no worse than today" check.
 """
@@ -58,9 +59,12 @@ def row(name: str, res: SmootherResult, q_true: np.ndarray, span: np.ndarray, se
     ok = np.isfinite(e).all(axis=1) & np.isfinite(res.sigma_rpy_rad).all(axis=1)
     rms = np.sqrt(np.mean(e[ok] ** 2, axis=0))
     h_span = float(np.sqrt(np.mean(e[ok & span, 2] ** 2)))
-    cover = np.mean(np.abs(e[ok]) <= 3.0 * np.degrees(res.sigma_rpy_rad[ok]), axis=0)
+    inside = np.abs(e) <= 3.0 * np.degrees(res.sigma_rpy_rad)
+    cover = np.mean(inside[ok], axis=0)
+    cover_span = np.mean(inside[ok & span], axis=0)
     sig_span = float(np.degrees(np.median(res.sigma_rpy_rad[ok & span, 2])))
-    return (f"| {name} | {h_span:.3f} | {sig_span:.3f} | {rms[2]:.3f} | {rms[0]:.3f} / {rms[1]:.3f} | "
+    return (f"| {name} | {h_span:.3f} | {sig_span:.3f} | {' / '.join(f'{100 * c:.1f}' for c in cover_span)} % | "
+            f"{rms[2]:.3f} | {rms[0]:.3f} / {rms[1]:.3f} | "
             f"{' / '.join(f'{100 * c:.1f}' for c in cover)} % | {seconds:.0f} s |")
 
 
@@ -86,9 +90,9 @@ def main() -> None:
     span = (t >= args.start) & (t < args.end)
     print(f"mission {args.duration:g} s, seed {args.seed}; disturbance {BIAS_UT[0]:g} uT (body x) over "
           f"{args.start:g}-{args.end:g} s")
-    print("| case | heading RMS, span [deg] | median sigma_yaw, span | heading RMS, all | roll / pitch RMS | "
-          "within 3 sigma roll / pitch / heading | time |")
-    print("|---|---|---|---|---|---|---|")
+    print("| case | heading RMS, span [deg] | median sigma_yaw, span | within 3 sigma r / p / h, span | "
+          "heading RMS, all | roll / pitch RMS | within 3 sigma r / p / h, all | time |")
+    print("|---|---|---|---|---|---|---|---|")
     bad = disturbed(sim.run, args.start, args.end)
     cases = (("disturbed: attitude model (magnetometer only)", bad, "attitude"),
              ("disturbed: nav model, DVL + fixes + depth", bad, "nav"),

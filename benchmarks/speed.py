@@ -6,7 +6,8 @@ the simulator's true magnetometer calibration as RUN/calibration.json (the
 calibrate step of a real pipeline; ``--uncalibrated`` writes none, and the
 graph then estimates the hard iron); then
 a fresh Python process runs `ahrsref smooth` on it, so peak memory (max RSS of
-that process) belongs to the smoothing alone. Prints wall time, real-time
+that process, from ``wait4`` on it alone; the simulation runs in a process of
+its own) belongs to the smoothing alone. Prints wall time, real-time
 factor, peak memory and the ratio of the longest to the shortest time.
 ``--model nav`` smooths with the navigation model (the mission's speed and
 depth streams as body-frame velocity and depth); ``--drop-speed`` removes the
@@ -18,7 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import resource
+import os
 import subprocess
 import sys
 import tempfile
@@ -28,6 +29,37 @@ from pathlib import Path
 from ahrsref.datasets.run import write_run
 from ahrsref.datasets.simulate import simulate
 from ahrsref.progress import set_quiet
+
+
+def make_run(run_dir: Path, hours: float, aided: bool, drop_speed: bool, uncalibrated: bool) -> int:
+    """Simulate the mission of ``hours`` into ``run_dir`` (see the module docs); returns its IMU samples."""
+    run = simulate("mission", seed=1, duration_s=hours * 3600.0).run
+    if not aided:  # the figures before DVL and fixes existed: the model asked for, unaided
+        run.aiding = {k: v for k, v in run.aiding.items() if k not in ("dvl", "position")}
+        run.meta = {k: v for k, v in run.meta.items() if k not in ("dvl", "position_source")}
+    if drop_speed:
+        run.aiding = {}
+        run.meta = {k: v for k, v in run.meta.items() if k != "nominal_speed_m_s"}
+    write_run(run, run_dir)
+    truth = run.meta["simulation"]
+    if not uncalibrated:
+        (run_dir / "calibration.json").write_text(json.dumps(
+            {"mag": {"hard_iron_uT": truth["hard_iron_uT"], "soft_iron": truth["soft_iron"]}}))
+    return len(run.imu)
+
+
+def timed(cmd: list[str]) -> tuple[float, float]:
+    """Run ``cmd``; (wall time [s], its own peak RSS [MB]: ``wait4`` on that child alone)."""
+    with tempfile.TemporaryFile() as err:
+        t0 = time.perf_counter()
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err)
+        _, status, usage = os.wait4(proc.pid, 0)
+        wall = time.perf_counter() - t0
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        if proc.returncode:
+            err.seek(0)
+            raise SystemExit(f"{' '.join(cmd)} failed ({proc.returncode}): {err.read().decode()[-2000:]}")
+    return wall, usage.ru_maxrss / 1024
 
 
 def main() -> None:
@@ -41,7 +73,12 @@ def main() -> None:
     ap.add_argument("--uncalibrated", action="store_true",
                     help="write no calibration.json: the graph then estimates the hard iron (mag_states auto)")
     ap.add_argument("--params", help="smoother parameters (TOML), passed to `ahrsref smooth --params`")
+    ap.add_argument("--make", help=argparse.SUPPRESS)  # internal: simulate one run folder here and exit
     args = ap.parse_args()
+    if args.make:
+        set_quiet(True)
+        print(make_run(Path(args.make), args.hours[0], args.aided, args.drop_speed, args.uncalibrated))
+        return
     hours = args.hours
     set_quiet(True)
     exe = str(Path(sys.executable).with_name("ahrsref"))
@@ -53,27 +90,15 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for h in hours:
             run_dir = Path(tmp) / f"run{h:g}h"
-            run = simulate("mission", seed=1, duration_s=h * 3600.0).run
-            if not args.aided:  # the figures before DVL and fixes existed: the model asked for, unaided
-                run.aiding = {k: v for k, v in run.aiding.items() if k not in ("dvl", "position")}
-                run.meta = {k: v for k, v in run.meta.items() if k not in ("dvl", "position_source")}
-            if args.drop_speed:
-                run.aiding = {}
-                run.meta = {k: v for k, v in run.meta.items() if k != "nominal_speed_m_s"}
-            write_run(run, run_dir)
-            truth = run.meta["simulation"]
-            if not args.uncalibrated:
-                (run_dir / "calibration.json").write_text(json.dumps(
-                    {"mag": {"hard_iron_uT": truth["hard_iron_uT"], "soft_iron": truth["soft_iron"]}}))
-            n = len(run.imu)
-            del run
-            before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-            t0 = time.perf_counter()
+            # the run is simulated in a process of its own: a child forked from a parent holding
+            # the simulation would count the parent's pages in its peak (Linux carries the
+            # pre-exec high-water mark into ru_maxrss)
+            make = [sys.executable, __file__, "--make", str(run_dir), "--hours", f"{h!r}"]
+            make += [flag for flag, on in (("--aided", args.aided), ("--drop-speed", args.drop_speed),
+                                           ("--uncalibrated", args.uncalibrated)) if on]
+            n = int(subprocess.run(make, check=True, capture_output=True, text=True).stdout.split()[-1])
             extra = ["--params", str(Path(args.params).resolve())] if args.params else []
-            subprocess.run([exe, "--quiet", "smooth", str(run_dir), "--model", args.model, *extra], check=True,
-                           capture_output=True)
-            wall = time.perf_counter() - t0
-            peak_mb = max(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss, before) / 1024
+            wall, peak_mb = timed([exe, "--quiet", "smooth", str(run_dir), "--model", args.model, *extra])
             times.append(wall)
             print(f"| {h:g} h | {n} | {wall:.1f} s | {h * 3600 / wall:.0f} x | {peak_mb:.0f} MB |", flush=True)
     if len(times) > 1:
