@@ -41,7 +41,8 @@ def test_windows_equal_the_whole_table_path(run_dir):
     assert source.sample_rate_hz == whole.sample_rate_hz and source.duration_s == whole.duration_s
     n = whole.t_s.size
     rng = np.random.default_rng(4)
-    spans = [(0, n), (0, 10), (n - 10, n), (770, 2 * 777 + 5)] + [tuple(sorted(rng.integers(0, n, 2))) for _ in range(6)]
+    spans = [(0, n), (0, 10), (n - 10, n), (770, 2 * 777 + 5)]
+    spans += [tuple(sorted(rng.integers(0, n, 2))) for _ in range(6)]
     for i0, i1 in spans:
         if i1 - i0 < 2:
             continue
@@ -58,7 +59,8 @@ def test_windows_equal_the_whole_table_path(run_dir):
     (lambda df: df.assign(gx=np.degrees(df["gx"]) * 100.0), "look like deg/s"),
     (lambda df: df.assign(ax=df["ax"] / 9.80665, ay=df["ay"] / 9.80665, az=df["az"] / 9.80665), "look like g"),
     (lambda df: df.assign(t=df["t"].where(df.index != 3000, 1.0)), "goes backwards at row"),
-    (lambda df: df.assign(gz=df["gz"].where(df.index % 50 != 0, np.nan)), r"have NaN or inf values \(first in column 'gz'\)"),
+    (lambda df: df.assign(gz=df["gz"].where(df.index % 50 != 0, np.nan)),
+     r"have NaN or inf values \(first in column 'gz'\)"),
     (lambda df: df.iloc[:1], r"only 1 row\(s\)"),
     (lambda df: df.iloc[:0], "table is empty"),
 ])
@@ -85,7 +87,8 @@ def _table(t0: float, n: int) -> pd.DataFrame:
     t = t0 + 0.01 * np.arange(n)
     half = 0.5 * t
     return pd.DataFrame({"t": t, "qw": np.cos(half), "qx": np.zeros(n), "qy": np.zeros(n), "qz": np.sin(half),
-                         "sigma_roll": np.full(n, 0.01), "sigma_pitch": np.full(n, 0.01), "sigma_yaw": np.full(n, 0.02)})
+                         "sigma_roll": np.full(n, 0.01), "sigma_pitch": np.full(n, 0.01),
+                         "sigma_yaw": np.full(n, 0.02)})
 
 
 def test_pieces_read_back_as_one_table(sim, tmp_path):
