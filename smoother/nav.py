@@ -494,12 +494,18 @@ def solve_nav_part(run: Run, params: SmootherParams, calibration: Calibration, b
     # the second regulariser: positions at a tenth of nav_weak_position_m (`RobustMarginals`)
     marg = marginals(graph, values, [weak, _nav_weak_priors(values, n_kf, inp.n_nodes, params, 0.1)], s.name)
     cov = marginal_blocks(marg, [X(k) for k in range(n_kf)], 0, 3, "smooth: nav sigma")  # Pose3: rotation first
+    sig_kf = rpy_sigma(q_kf, cov)
     if params.evidence_window_s > 0 and first.heading_reference != HEADING_RELATIVE:
-        cov = cov * variance_factor(graph, values, final_error)
+        scaled = rpy_sigma(q_kf, cov * variance_factor(graph, values, final_error))
+        # with DVL and fixes the heading's information is theirs, and their noise models are the
+        # sensors' (not floors): the one factor of the whole graph, set by the gyro's and the
+        # field's floors, shrank it to 0.03 deg over 0.3-0.6 deg errors (85 % within 3 sigma over
+        # the disturbed span of benchmarks/aiding.py, seed 3); their heading keeps the marginal
+        sig_kf = scaled if free_r is None else np.column_stack([scaled[:, :2], sig_kf[:, 2]])
     bias_sig = marginal_sigmas(marg, [B(i) for i in range(inp.n_nodes)], 3, 6)[inp.node]
     result = SmootherResult(
         t_s=s.t_s, q_nb_wxyz=dense_attitude(q_kf, s.omega_b_rad_s, s.dt_s, kf, s.t_s, bias_g),
-        sigma_rpy_rad=interp_columns(s.t_s, inp.t_kf, rpy_sigma(q_kf, cov)),
+        sigma_rpy_rad=interp_columns(s.t_s, inp.t_kf, sig_kf),
         gyro_bias_rad_s=bias_g[keyframe_owner(kf, s.n, n_kf - 2)],
         gyro_bias_sigma_rad_s=interp_columns(s.t_s, inp.t_kf, bias_sig),
         keyframe_t_s=inp.t_kf, iterations=first.iterations + iterations,
@@ -523,9 +529,9 @@ def _aided_heading_evidence(widened: SmootherResult, inp: NavInputs, r_kf: np.nd
     quadrature, the windowed RMS (over ``evidence_window_s``) of how far
     the magnetometer moved the heading from the solution without it. A heuristic: where the field
     is disturbed its residual is large however well the DVL and the fixes hold the heading (35 deg
-    of sigma over a 0.45 deg error; the marginal alone covered 81 % within 3 sigma there), and on a
-    clean field the pull mostly measures the magnetometer-free solution's own error (0.87 deg of
-    sigma over a 0.03 deg error)."""
+    of sigma over a 0.45 deg error), and on a clean field the pull mostly measures the
+    magnetometer-free solution's own error (0.87 deg of sigma over a 0.03 deg error). The
+    marginal's heading here is not scaled by the variance factor (`solve_nav_part`)."""
     marginal = widened.sigma_marginal_rpy_rad
     if params.evidence_window_s <= 0 or marginal is None:
         return widened

@@ -96,6 +96,7 @@ def test_dvl_aided_heading_outvotes_a_disturbed_field(sim: Simulation) -> None:
     assert np.sqrt(np.mean(nav[span] ** 2)) < 0.5
     assert np.abs(nav).max() < 1.5
     assert np.mean(np.abs(nav) <= 3.0 * sigma) >= 0.95
+    assert np.mean(np.abs(nav[span]) <= 3.0 * sigma[span]) >= 0.95  # where only the DVL and fixes hold it
     assert np.median(sigma[span]) < 3.0  # [deg]: not the disturbed field's residual
 
 
@@ -129,3 +130,26 @@ def test_position_outlier_leaves_the_track(sim: Simulation) -> None:
     i = np.searchsorted(sim.run.t_s, t_fix)
     assert np.abs(p_clean[:, :2] - p_true[i, :2]).max() < 5.0  # 2.5 m fixes, DVL between them
     assert np.abs(p_bad - p_clean).max() < 1.0  # the 100 m fix is outvoted
+
+
+@pytest.mark.slow
+def test_aided_sigma_covers_the_disturbed_span() -> None:
+    """benchmarks/aiding.py's case, shorter: 1300 s of mission (fixes every 10 min), 30 uT on
+    body x over 600-900 s. The heading there is held by the DVL and the fixes; its sigma is their
+    marginal (not shrunk by the graph's variance factor: that left 92.8 % within 3 sigma here)."""
+    sim7 = simulate("mission", seed=7, duration_s=1300.0)
+    mag = sim7.run.mag.copy()
+    t_mag = mag["t"].to_numpy()
+    mag.loc[(t_mag >= 600.0) & (t_mag < 900.0), "mx"] += 30.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = smooth(replace(sim7.run, mag=mag), calibration=true_calibration(sim7), model="nav")
+    q_true = sim7.run.attitude["truth"][["qw", "qx", "qy", "qz"]].to_numpy()
+    e = wrap_angle_deg(np.degrees(quat_to_euler_zyx(res.q_nb_wxyz) - quat_to_euler_zyx(q_true)))[:, ::-1]
+    sig = np.degrees(res.sigma_rpy_rad)
+    t = sim7.run.t_s
+    span = (t >= 600.0) & (t < 900.0)
+    inside = np.abs(e[span]) <= 3.0 * sig[span]
+    assert inside.mean(axis=0).min() >= 0.95, inside.mean(axis=0)  # roll, pitch and heading
+    assert np.sqrt(np.mean(e[span, 2] ** 2)) < 0.5  # [deg]
+    assert np.median(sig[span, 2]) < 1.0  # [deg]: sharp enough to mean something
