@@ -44,6 +44,7 @@ import numpy as np
 from ahrsref.geometry import G0_M_S2
 from ahrsref.progress import progress
 from ahrsref.smoother import factors
+from ahrsref.smoother.integration import preintegrate_rotation
 from ahrsref.smoother.keys import FIELD, HARD_IRON, B, V, X
 from ahrsref.smoother.params import SmootherParams
 from ahrsref.smoother.windows import WindowAverages
@@ -84,23 +85,21 @@ def add_bias_prior(graph: Any, bias0: np.ndarray, params: SmootherParams, sigma_
 
 def add_gyro_factors(graph: Any, omega: np.ndarray, dt: np.ndarray, t: np.ndarray, kf: np.ndarray,
                      node: np.ndarray, bias0: np.ndarray, gyro_noise: float, params: SmootherParams) -> None:
-    """One ``AHRSFactor`` per keyframe interval (scale error as extra density where it matters)."""
+    """One ``AHRSFactor`` per keyframe interval (scale error as extra density where it matters),
+    built from the interval's preintegration done at once in numpy (`preintegrate_rotation`,
+    equal to GTSAM's ``integrateMeasurement`` to 1e-14)."""
     t_kf = t[kf]
     base = gtsam.PreintegratedRotationParams()
     base.setGyroscopeCovariance(np.eye(3) * gyro_noise**2)
     half_kf = 0.5 / params.keyframe_rate_hz
     rate_kf = window_mean(np.linalg.norm(omega, axis=1)[:, None] ** 2, t, t_kf + half_kf, half_kf)[:, 0]
+    # over an interval dt a scale error k gives k |omega| dt of angle: density^2 k^2 |omega|^2 dt
+    extra = params.gyro_scale_error**2 * rate_kf[:-1] * np.diff(t_kf)
+    density2 = gyro_noise**2 + np.where(extra > 1e-3 * gyro_noise**2, extra, 0.0)
+    total, d_r, d_b, cov = preintegrate_rotation(omega, dt, kf, bias0)
+    cov *= density2[:, None, None]
     for k in progress(range(kf.size - 1), "smooth: build", total=kf.size - 1, unit="kf"):
-        # over an interval dt a scale error k gives k |omega| dt of angle: density^2 k^2 |omega|^2 dt
-        extra = params.gyro_scale_error**2 * rate_kf[k] * float(t_kf[k + 1] - t_kf[k])
-        if extra > 1e-3 * gyro_noise**2:
-            p_k = gtsam.PreintegratedRotationParams()
-            p_k.setGyroscopeCovariance(np.eye(3) * (gyro_noise**2 + extra))
-            pim = gtsam.PreintegratedAhrsMeasurements(p_k, bias0)
-        else:
-            pim = gtsam.PreintegratedAhrsMeasurements(base, bias0)
-        for j in range(kf[k], kf[k + 1]):
-            pim.integrateMeasurement(omega[j], float(dt[j]))
+        pim = gtsam.PreintegratedAhrsMeasurements(base, bias0, float(total[k]), gtsam.Rot3(d_r[k]), d_b[k], cov[k])
         graph.add(gtsam.AHRSFactor(X(k), X(k + 1), B(int(node[k])), pim))
 
 

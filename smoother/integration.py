@@ -71,3 +71,58 @@ def dense_attitude(q_kf: np.ndarray, omega: np.ndarray, dt: np.ndarray, kf: np.n
     q_out = quat_normalize(quat_multiply(q_fwd, quat_from_rotvec(mismatch[owner] * frac[:, None])))
     q_out[kf] = q_kf
     return q_out
+
+
+def so3_exp_and_right_jacobian(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(M, 3, 3) Exp(theta) and its right Jacobian Jr(theta) for rotation vectors (M, 3):
+
+        Exp = I + sin(a)/a K + (1 - cos a)/a^2 K^2,   Jr = I - (1 - cos a)/a^2 K + (a - sin a)/a^3 K^2,
+
+    K = [theta]x, a = |theta|; below a = 1e-4 their Taylor series to second order (GTSAM's
+    ``Rot3::Expmap`` and ``SO3::ExpmapDerivative``, which the preintegrated factors use)."""
+    a2 = np.einsum("mi,mi->m", theta, theta)
+    a = np.sqrt(a2)
+    small = a < 1e-4
+    safe = np.where(small, 1.0, a)
+    sin_a, cos_a = np.sin(safe), np.cos(safe)
+    c1 = np.where(small, 1.0 - a2 / 6.0, sin_a / safe)
+    c2 = np.where(small, 0.5 - a2 / 24.0, (1.0 - cos_a) / safe**2)
+    c3 = np.where(small, 1.0 / 6.0 - a2 / 120.0, (safe - sin_a) / safe**3)
+    k = np.zeros((theta.shape[0], 3, 3))
+    k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -theta[:, 2], theta[:, 1], -theta[:, 0]
+    k[:, 1, 0], k[:, 2, 0], k[:, 2, 1] = theta[:, 2], -theta[:, 1], theta[:, 0]
+    k2 = k @ k
+    eye = np.eye(3)
+    exp = eye + c1[:, None, None] * k + c2[:, None, None] * k2
+    jr = eye - c2[:, None, None] * k + c3[:, None, None] * k2
+    return exp, jr
+
+
+def preintegrate_rotation(omega: np.ndarray, dt: np.ndarray, kf: np.ndarray,
+                          bias: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """GTSAM's ``PreintegratedAhrsMeasurements.integrateMeasurement`` over every keyframe
+    interval at once (sample j of interval k: increment E_j = Exp((omega_j - bias) dt_j)):
+
+        dR <- dR E_j,   D <- E_j^T D - Jr((omega_j - bias) dt_j) dt_j,   P <- E_j^T P E_j + dt_j I,
+
+    starting from I, 0, 0. Returns (K - 1,) the interval lengths [s] and (K - 1, 3, 3) each of
+    dR, D = d(dR)/d(bias) and P, the covariance for a unit gyro density: GTSAM's is the density
+    squared times P (its noise term is isotropic). The loop runs over the position inside an
+    interval, vectorised over intervals.
+    """
+    starts, lengths = kf[:-1], np.diff(kf)
+    m_int = starts.size
+    exp, jr = so3_exp_and_right_jacobian((omega - bias) * dt[:, None])
+    d_r = np.tile(np.eye(3), (m_int, 1, 1))
+    d_b = np.zeros((m_int, 3, 3))
+    cov = np.zeros((m_int, 3, 3))
+    total = np.zeros(m_int)
+    for m in range(int(lengths.max()) if m_int else 0):
+        live = np.flatnonzero(lengths > m)
+        j = starts[live] + m
+        e_t = np.swapaxes(exp[j], 1, 2)
+        d_r[live] = d_r[live] @ exp[j]
+        d_b[live] = e_t @ d_b[live] - jr[j] * dt[j, None, None]
+        cov[live] = e_t @ cov[live] @ exp[j] + dt[j, None, None] * np.eye(3)
+        total[live] += dt[j]
+    return total, d_r, d_b, cov
