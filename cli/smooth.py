@@ -21,6 +21,9 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--model", choices=("attitude", "nav", "auto"), default="auto",
                    help="attitude, nav (preintegrated accelerometer too), or auto: nav unless the run has a "
                         "forward speed (default auto)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="processes solving independent windows at once (default: the cores this process may use; "
+                        "the result does not depend on it)")
     p.set_defaults(func=run)
 
 
@@ -59,13 +62,27 @@ def summary(done: Any) -> str:
             + _mag_line(result) + f"smooth: wrote {out}")
 
 
+def default_workers() -> int:
+    """The cores this process may run on (at least 1)."""
+    import os
+
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
 def run(args: argparse.Namespace) -> int:
     from ahrsref.datasets.run import read_meta
+    from ahrsref.errors import InputError
     from ahrsref.pipelines.smooth import smooth_run
     from ahrsref.smoother import load_params
 
     read_meta(args.run)  # a missing run folder is named before a parameter file
     params = load_params(args.params)
-    done = smooth_run(args.run, args.calibration, params, args.model)
+    workers = default_workers() if args.workers is None else args.workers
+    if workers < 1:
+        raise InputError(f"--workers {args.workers}: expected a whole number of processes, at least 1")
+    done = smooth_run(args.run, args.calibration, params, args.model, workers)
     print(summary(done), file=sys.stderr)
     return 0

@@ -160,6 +160,11 @@ class Run:
         return sample_intervals(self.t_s)
 
     @property
+    def has_mag(self) -> bool:
+        """Whether the run has a magnetometer table."""
+        return self.mag is not None
+
+    @property
     def magnetic(self) -> MagneticInfo:
         """meta.json ``magnetic``, checked (declination 0 when absent)."""
         return MagneticInfo.from_meta(self.meta, self.name)
@@ -243,6 +248,8 @@ class RunLike(Protocol):
     def duration_s(self) -> float: ...
     @property
     def sample_rate_hz(self) -> float: ...
+    @property
+    def has_mag(self) -> bool: ...
     def window(self, i0: int, i1: int) -> Run: ...
 
 

@@ -171,6 +171,11 @@ class RunSource:
         """Median IMU sample rate [Hz]."""
         return float(1.0 / np.median(np.diff(self.t_s)))
 
+    @property
+    def has_mag(self) -> bool:
+        """Whether the run has a magnetometer table."""
+        return self.mag is not None
+
     def slice(self, i0: int, i1: int) -> Run:
         """IMU rows [i0, i1) with the field and aiding margins of `Run.slice`."""
         t = self.t_s

@@ -29,17 +29,18 @@ class SmoothRunResult:
 
 
 def smooth_run(run_dir: str | os.PathLike[str], calibration: str | os.PathLike[str] | None = None,
-               params: SmootherParams | None = None, model: str = "auto") -> SmoothRunResult:
+               params: SmootherParams | None = None, model: str = "auto", workers: int = 1) -> SmoothRunResult:
     """Smooth ``run_dir`` with its calibration (``calibration``, else RUN/calibration.json when it exists).
 
     The run is read and the table written window by window (`ahrsref.datasets.stream`,
-    `ahrsref.smoother.smooth_stream`): peak memory is that of one window, not of the log.
+    `ahrsref.smoother.smooth_stream`): peak memory is that of one window (``workers`` of them
+    at once), not of the log.
     """
     source = open_run(run_dir)
     cal, cal_path = run_calibration(run_dir, calibration)
     with attitude_writer(run_dir, "smoothed") as write:
         summary = smooth_stream(source, lambda piece: write(piece.table()), params or SmootherParams(), cal,
-                                model=model)
+                                model=model, workers=workers)
     record_heading(run_dir, summary.heading_reference)
     return SmoothRunResult(result=summary, path=Path(run_dir) / "attitude" / "smoothed.parquet",
                            calibration_path=cal_path)

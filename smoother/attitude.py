@@ -258,9 +258,10 @@ def solve_attitude_part(run: Run, params: SmootherParams, calibration: Calibrati
 
 
 def smooth_attitude(run: RunLike, params: SmootherParams | None = None,
-                    calibration: Calibration | dict[str, Any] | None = None) -> SmootherResult:
+                    calibration: Calibration | dict[str, Any] | None = None, workers: int = 1) -> SmootherResult:
     """Smooth ``run`` with the attitude model; never reads an attitude table.
 
     See `ahrsref.smoother.parts` for gaps and long runs.
     """
-    return smooth_in_parts(run, params or SmootherParams(), as_calibration(calibration), solve_attitude_part)
+    return smooth_in_parts(run, params or SmootherParams(), as_calibration(calibration), solve_attitude_part,
+                           workers)

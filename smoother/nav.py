@@ -543,23 +543,27 @@ def _aided_heading_evidence(widened: SmootherResult, inp: NavInputs, r_kf: np.nd
 
 
 def smooth_nav(run: RunLike, params: SmootherParams | None = None,
-               calibration: Calibration | dict[str, Any] | None = None) -> SmootherResult:
+               calibration: Calibration | dict[str, Any] | None = None, workers: int = 1) -> SmootherResult:
     """Smooth ``run`` with the navigation model (gaps and long runs as `smooth_attitude`)."""
-    return smooth_in_parts(run, params or SmootherParams(), as_calibration(calibration), solve_nav_part)
+    return smooth_in_parts(run, params or SmootherParams(), as_calibration(calibration), solve_nav_part, workers)
 
 
 def smooth(run: RunLike, params: SmootherParams | None = None,
-           calibration: Calibration | dict[str, Any] | None = None, model: str = "auto") -> SmootherResult:
-    """Smooth ``run`` with ``model`` = attitude | nav | auto (see `choose_model`)."""
+           calibration: Calibration | dict[str, Any] | None = None, model: str = "auto",
+           workers: int = 1) -> SmootherResult:
+    """Smooth ``run`` with ``model`` = attitude | nav | auto (see `choose_model`); ``workers``
+    processes solve independent windows at once (`ahrsref.smoother.parts`; the result does not
+    depend on it)."""
     if choose_model(run, model) == "nav":
-        return smooth_nav(run, params, calibration)
-    return smooth_attitude(run, params, calibration)
+        return smooth_nav(run, params, calibration, workers)
+    return smooth_attitude(run, params, calibration, workers)
 
 
 def smooth_stream(run: RunLike, sink: Callable[[SmootherResult], None], params: SmootherParams | None = None,
-                  calibration: Calibration | dict[str, Any] | None = None, model: str = "auto") -> SmootherSummary:
+                  calibration: Calibration | dict[str, Any] | None = None, model: str = "auto",
+                  workers: int = 1) -> SmootherSummary:
     """`smooth`, each window's kept rows handed to ``sink`` in time order as they are solved
     (`ahrsref.smoother.parts.stream_in_parts`): for a run read window by window
     (`ahrsref.datasets.stream.RunSource`) memory is bounded by a window, not by the log."""
     solve = solve_nav_part if choose_model(run, model) == "nav" else solve_attitude_part
-    return stream_in_parts(run, params or SmootherParams(), as_calibration(calibration), solve, sink)
+    return stream_in_parts(run, params or SmootherParams(), as_calibration(calibration), solve, sink, workers)

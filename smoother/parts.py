@@ -26,16 +26,18 @@ sigma for the summary's median (32 bytes).
 from __future__ import annotations
 
 import itertools
+import multiprocessing
 import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
 from ahrsref.calibration.model import Calibration
 from ahrsref.datasets.run import Run, RunLike
 from ahrsref.errors import AhrsrefWarning, InputError
-from ahrsref.progress import progress
+from ahrsref.progress import progress, set_quiet
 from ahrsref.smoother.heading import HEADING_RELATIVE, HeadingStart
 from ahrsref.smoother.params import SmootherParams
 from ahrsref.smoother.result import SmootherResult, SmootherSummary, concat, nan_result, trim
@@ -84,47 +86,117 @@ def plan_windows(run: RunLike, params: SmootherParams) -> list[Window]:
     return windows
 
 
-def solve_windows(run: RunLike, params: SmootherParams, calibration: Calibration,
-                  solve_part: PartSolver) -> Iterator[tuple[SmootherResult, int]]:
-    """Solve ``run`` window by window; yield each window's kept rows (`trim`) and its part.
+def solve_windows(run: RunLike, params: SmootherParams, calibration: Calibration, solve_part: PartSolver,
+                  workers: int = 1) -> Iterator[tuple[SmootherResult, int]]:
+    """Solve ``run`` window by window; yield each window's kept rows (`trim`) and its part, in order.
 
-    A relative heading's sigma is raised to its running maximum within each part
-    (`_never_falls`) before the piece is yielded.
+    With a field the windows are independent (the heading is the field's; nothing is handed
+    over), so up to ``workers`` processes solve them at once and the result does not depend
+    on ``workers``. Without one the relative heading and the bias are handed over from window
+    to window, in order. A relative heading's sigma is raised to its running maximum within
+    each part (`_never_falls`) before the piece is yielded.
     """
-    t = run.t_s
     shortest = max(params.gravity_window_s, 2.0 / params.keyframe_rate_hz)
     if run.duration_s < shortest:
         raise InputError(f"{run.name}: {run.duration_s:.3f} s of IMU data is too short to smooth (at least "
                          f"{shortest:g} s: one gravity window, gravity_window_s)")
     windows = plan_windows(run, params)
-    bias_prev: np.ndarray | None = None
-    heading_prev: HeadingStart | None = None
+    solvable = sum(w.solve_from is not None for w in windows)
+    if run.has_mag and workers > 1 and solvable > 1:
+        pieces = _parallel(run, params, calibration, solve_part, windows, min(workers, solvable))
+    else:
+        pieces = _in_order(run, params, calibration, solve_part, windows, handover=not run.has_mag)
     ceiling = -np.inf
-    for w, win in enumerate(progress(windows, "smooth: windows", total=len(windows), unit="window")):
-        a, b, s0, e0 = win.keep_from, win.keep_to, win.solve_from, win.solve_to
+    for w, (win, piece) in enumerate(zip(windows, progress(pieces, "smooth: windows", total=len(windows),
+                                                           unit="window"), strict=True)):
         if w == 0 or windows[w - 1].part != win.part:
             ceiling = -np.inf
+        if piece.heading_reference == HEADING_RELATIVE:
+            ceiling = _never_falls(piece.sigma_rpy_rad[:, 2], ceiling)
+        yield piece, win.part
+
+
+def _too_short(run: RunLike, win: Window) -> SmootherResult:
+    t = run.t_s
+    warnings.warn(f"{run.name}: {t[win.keep_to - 1] - t[win.keep_from]:.2f} s between gaps is too short to "
+                  "smooth; left NaN", AhrsrefWarning, stacklevel=4)
+    return nan_result(t[win.keep_from:win.keep_to])
+
+
+def _in_order(run: RunLike, params: SmootherParams, calibration: Calibration, solve_part: PartSolver,
+              windows: list[Window], handover: bool) -> Iterator[SmootherResult]:
+    """The windows one after another; ``handover``: each starts its bias (and a relative heading)
+    where the previous window of its part left them."""
+    bias_prev: np.ndarray | None = None
+    heading_prev: HeadingStart | None = None
+    for w, win in enumerate(windows):
+        s0, e0 = win.solve_from, win.solve_to
         if s0 is None or e0 is None:
-            warnings.warn(f"{run.name}: {t[b - 1] - t[a]:.2f} s between gaps is too short to smooth; "
-                          "left NaN", AhrsrefWarning, stacklevel=2)
             bias_prev, heading_prev = None, None
-            yield nan_result(t[a:b]), win.part
+            yield _too_short(run, win)
             continue
         res = solve_part(run.window(s0, e0), params, calibration, bias_prev, heading_prev)
         nxt = windows[w + 1] if w + 1 < len(windows) else None
         # the next window of the same part starts inside this one: hand over the bias (and a relative heading) there
         bias_prev, heading_prev = None, None
-        if nxt is not None and nxt.part == win.part and nxt.solve_from is not None:
+        if handover and nxt is not None and nxt.part == win.part and nxt.solve_from is not None:
             i = min(nxt.solve_from - s0, e0 - s0 - 1)
             bias_prev = res.gyro_bias_rad_s[i].copy()
             if res.heading_reference == HEADING_RELATIVE:
                 heading_prev = HeadingStart(res.q_nb_wxyz[i].copy(), float(res.sigma_rpy_rad[i, 2]),
                                             float(np.max(res.gyro_bias_sigma_rad_s[i])))
-        piece = trim(res, a - s0, b - s0)
-        del res
-        if piece.heading_reference == HEADING_RELATIVE:
-            ceiling = _never_falls(piece.sigma_rpy_rad[:, 2], ceiling)
-        yield piece, win.part
+        yield trim(res, win.keep_from - s0, win.keep_to - s0)
+
+
+def _solve_in_worker(window_run: Run, params: SmootherParams, calibration: Calibration, solve_part: PartSolver,
+                     keep: tuple[int, int]) -> tuple[SmootherResult, list[tuple[str, type[Warning]]]]:
+    """One window in a worker process: its kept rows, and the warnings it raised (re-raised by the parent)."""
+    set_quiet(True)  # the parent's bar counts the windows
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = solve_part(window_run, params, calibration, None, None)
+    return trim(res, *keep), [(str(w.message), w.category) for w in caught]
+
+
+def _parallel(run: RunLike, params: SmootherParams, calibration: Calibration, solve_part: PartSolver,
+              windows: list[Window], workers: int) -> Iterator[SmootherResult]:
+    """Independent windows on ``workers`` forked processes, yielded in order. The parent reads each
+    window's samples (the workers never touch Parquet) and keeps at most ``workers + 1`` in flight;
+    a worker that dies (killed, out of memory) is a `SolverError`, not a hang."""
+    from concurrent.futures import Future, ProcessPoolExecutor
+    from concurrent.futures.process import BrokenProcessPool
+
+    from ahrsref.smoother.solve import SolverError
+
+    pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"))
+    queued: list[tuple[Window, Future[Any] | None]] = []
+    try:
+        todo = iter(windows)
+        while True:
+            while len([f for _, f in queued if f is not None]) <= workers:
+                win = next(todo, None)
+                if win is None:
+                    break
+                s0, e0 = win.solve_from, win.solve_to
+                fut = None if s0 is None or e0 is None else pool.submit(
+                    _solve_in_worker, run.window(s0, e0), params, calibration, solve_part,
+                    (win.keep_from - s0, win.keep_to - s0))
+                queued.append((win, fut))
+            if not queued:
+                return
+            win, fut = queued.pop(0)
+            if fut is None:
+                yield _too_short(run, win)
+                continue
+            piece, caught = fut.result()
+            for message, category in caught:
+                warnings.warn(message, category, stacklevel=2)
+            yield piece
+    except BrokenProcessPool:
+        raise SolverError(f"{run.name}: a process solving a window died (killed, or out of memory); "
+                          "run with --workers 1 to solve one window at a time") from None
+    finally:  # an error here or in the caller: drop the windows not started, wait for the running ones
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _never_falls(col: np.ndarray, ceiling: float) -> float:
@@ -141,20 +213,20 @@ def _never_falls(col: np.ndarray, ceiling: float) -> float:
 
 
 def smooth_in_parts(run: RunLike, params: SmootherParams, calibration: Calibration,
-                    solve_part: PartSolver) -> SmootherResult:
+                    solve_part: PartSolver, workers: int = 1) -> SmootherResult:
     """Solve ``run`` window by window with ``solve_part`` and stitch the results."""
-    return concat([piece for piece, _ in solve_windows(run, params, calibration, solve_part)], run.t_s)
+    return concat([piece for piece, _ in solve_windows(run, params, calibration, solve_part, workers)], run.t_s)
 
 
 def stream_in_parts(run: RunLike, params: SmootherParams, calibration: Calibration, solve_part: PartSolver,
-                    sink: Callable[[SmootherResult], None]) -> SmootherSummary:
+                    sink: Callable[[SmootherResult], None], workers: int = 1) -> SmootherSummary:
     """As `smooth_in_parts`, but each window's kept rows go to ``sink`` as they are solved
     (in time order) and only a summary is kept: memory is bounded by a window."""
     light: list[SmootherResult] = []
     rows: list[int] = []
     sigmas: list[np.ndarray] = []
     bias_sum, bias_count = np.zeros(3), np.zeros(3, dtype=np.int64)
-    for piece, _ in solve_windows(run, params, calibration, solve_part):
+    for piece, _ in solve_windows(run, params, calibration, solve_part, workers):
         sink(piece)
         rows.append(int(piece.t_s.size))
         sigmas.append(piece.sigma_rpy_rad)

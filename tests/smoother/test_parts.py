@@ -109,3 +109,30 @@ def test_nav_marginals_where_the_window_ends_badly(sim, true_calibration, sample
     assert np.isfinite(res.sigma_rpy_rad).all() and np.isfinite(res.gyro_bias_sigma_rad_s).all()
     mid = samples // 2
     assert abs(res.sigma_rpy_rad[mid, 2] / ok.sigma_rpy_rad[mid, 2] - 1.0) < 0.05
+
+
+def _dies(run, params, calibration, bias_start, heading_start):  # a window solver whose process dies
+    import os
+
+    os._exit(3)
+
+
+def test_windows_on_two_processes_equal_one(sim, true_calibration):
+    """With a field the windows are independent: two worker processes give the sequential result
+    bit for bit, warnings raised in a worker reach the caller, and a worker that dies is one
+    SolverError (not a hang)."""
+    from ahrsref.smoother.parts import smooth_in_parts
+    from ahrsref.smoother.solve import SolverError
+
+    run = sim("fms", 15, 200).run
+    params = SmootherParams(window_s=60.0, window_overlap_s=10.0)
+    cal = true_calibration(run)
+    one = smooth(run, params, cal, model="attitude", workers=1)
+    two = smooth(run, params, cal, model="attitude", workers=2)
+    np.testing.assert_array_equal(two.table().to_numpy(), one.table().to_numpy())
+    assert two.iterations == one.iterations
+    sensor = Run(imu=run.imu, meta={**run.meta, "body_frame": "sensor"}, mag=run.mag, aiding=run.aiding)
+    with pytest.warns(AhrsrefWarning, match="no known forward axis"):
+        smooth(sensor, params, cal, model="attitude", workers=2)
+    with pytest.raises(SolverError, match="a process solving a window died"):
+        smooth_in_parts(run, params, as_calibration(cal), _dies, workers=2)
