@@ -6,8 +6,9 @@ the simulator's true magnetometer calibration as RUN/calibration.json (the
 calibrate step of a real pipeline; ``--uncalibrated`` writes none, and the
 graph then estimates the hard iron); then
 a fresh Python process runs `ahrsref smooth` on it, so peak memory (max RSS of
-that process, from ``wait4`` on it alone; the simulation runs in a process of
-its own) belongs to the smoothing alone. Prints wall time, real-time
+that process and its window workers: ``wait4`` on it alone, and their summed
+RSS sampled every 20 ms; the simulation runs in a process of its own) belongs
+to the smoothing alone. Prints wall time, real-time
 factor, peak memory and the ratio of the longest to the shortest time.
 ``--model nav`` smooths with the navigation model (the mission's speed and
 depth streams as body-frame velocity and depth); ``--drop-speed`` removes the
@@ -48,18 +49,48 @@ def make_run(run_dir: Path, hours: float, aided: bool, drop_speed: bool, uncalib
     return len(run.imu)
 
 
+def _tree_rss_kb(pid: int) -> int:
+    """VmRSS [kB] of ``pid`` and every process below it (0 when it is gone)."""
+    total, todo = 0, [pid]
+    while todo:
+        p = todo.pop()
+        try:
+            status = Path(f"/proc/{p}/status").read_text()
+            total += int(status.split("VmRSS:")[1].split()[0]) if "VmRSS:" in status else 0
+            for task in Path(f"/proc/{p}/task").iterdir():
+                todo += [int(c) for c in (task / "children").read_text().split()]
+        except (OSError, ValueError, IndexError):
+            continue
+    return total
+
+
 def timed(cmd: list[str]) -> tuple[float, float]:
-    """Run ``cmd``; (wall time [s], its own peak RSS [MB]: ``wait4`` on that child alone)."""
+    """Run ``cmd``; (wall time [s], peak memory [MB]): the larger of its own peak RSS (``wait4`` on
+    that child alone) and the peak of the summed RSS of it and its worker processes, sampled
+    every 20 ms (shared pages of forked workers count once per process: an upper bound)."""
+    import threading
+
+    peak_tree = [0]
     with tempfile.TemporaryFile() as err:
         t0 = time.perf_counter()
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err)
+        done = threading.Event()
+
+        def sample() -> None:
+            while not done.wait(0.02):
+                peak_tree[0] = max(peak_tree[0], _tree_rss_kb(proc.pid))
+
+        sampler = threading.Thread(target=sample, daemon=True)
+        sampler.start()
         _, status, usage = os.wait4(proc.pid, 0)
         wall = time.perf_counter() - t0
+        done.set()
+        sampler.join()
         proc.returncode = os.waitstatus_to_exitcode(status)
         if proc.returncode:
             err.seek(0)
             raise SystemExit(f"{' '.join(cmd)} failed ({proc.returncode}): {err.read().decode()[-2000:]}")
-    return wall, usage.ru_maxrss / 1024
+    return wall, max(usage.ru_maxrss, peak_tree[0]) / 1024
 
 
 def main() -> None:
