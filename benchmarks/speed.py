@@ -7,8 +7,8 @@ calibrate step of a real pipeline; ``--uncalibrated`` writes none, and the
 graph then estimates the hard iron); then
 a fresh Python process runs `ahrsref smooth` on it, so peak memory (max RSS of
 that process and its window workers: ``wait4`` on it alone, and their summed
-RSS sampled every 20 ms; the simulation runs in a process of its own) belongs
-to the smoothing alone. Prints wall time, real-time
+proportional set size sampled every 20 ms; the simulation runs in a process of
+its own) belongs to the smoothing alone. Prints wall time, real-time
 factor, peak memory and the ratio of the longest to the shortest time.
 ``--model nav`` smooths with the navigation model (the mission's speed and
 depth streams as body-frame velocity and depth); ``--drop-speed`` removes the
@@ -49,14 +49,15 @@ def make_run(run_dir: Path, hours: float, aided: bool, drop_speed: bool, uncalib
     return len(run.imu)
 
 
-def _tree_rss_kb(pid: int) -> int:
-    """VmRSS [kB] of ``pid`` and every process below it (0 when it is gone)."""
+def _tree_pss_kb(pid: int) -> int:
+    """Proportional set size [kB] of ``pid`` and every process below it (0 when it is gone): pages
+    a forked worker shares with its parent count once, split between them."""
     total, todo = 0, [pid]
     while todo:
         p = todo.pop()
         try:
-            status = Path(f"/proc/{p}/status").read_text()
-            total += int(status.split("VmRSS:")[1].split()[0]) if "VmRSS:" in status else 0
+            rollup = Path(f"/proc/{p}/smaps_rollup").read_text()
+            total += int(rollup.split("\nPss:")[1].split()[0]) if "\nPss:" in rollup else 0
             for task in Path(f"/proc/{p}/task").iterdir():
                 todo += [int(c) for c in (task / "children").read_text().split()]
         except (OSError, ValueError, IndexError):
@@ -66,8 +67,8 @@ def _tree_rss_kb(pid: int) -> int:
 
 def timed(cmd: list[str]) -> tuple[float, float]:
     """Run ``cmd``; (wall time [s], peak memory [MB]): the larger of its own peak RSS (``wait4`` on
-    that child alone) and the peak of the summed RSS of it and its worker processes, sampled
-    every 20 ms (shared pages of forked workers count once per process: an upper bound)."""
+    that child alone) and the peak of the summed proportional set size of it and its window
+    workers, sampled every 20 ms (a page shared by forked processes counts once)."""
     import threading
 
     peak_tree = [0]
@@ -78,7 +79,7 @@ def timed(cmd: list[str]) -> tuple[float, float]:
 
         def sample() -> None:
             while not done.wait(0.02):
-                peak_tree[0] = max(peak_tree[0], _tree_rss_kb(proc.pid))
+                peak_tree[0] = max(peak_tree[0], _tree_pss_kb(proc.pid))
 
         sampler = threading.Thread(target=sample, daemon=True)
         sampler.start()

@@ -75,13 +75,26 @@ class SensorFile:
             if b1 <= r0:
                 continue
             lo, hi = max(r0, b0), min(r1, b1)
-            pieces.append(batch.slice(lo - b0, hi - lo).to_pandas()[list(self.columns)].to_numpy(dtype=np.float64))
+            pieces.append(_values(batch.slice(lo - b0, hi - lo), self.columns))
             if b1 >= r1:
                 break
         values = np.concatenate(pieces)
         if self.rows is not None:
             values = values[self.rows[i0:i1] - r0]
         return pd.DataFrame(values, columns=list(self.columns))
+
+
+def _values(batch: Any, columns: tuple[str, ...]) -> np.ndarray:
+    """(rows, columns) float64 of a record batch: straight from Arrow when every column is a
+    float64 without nulls (the tables a run folder is written with), else through pandas as
+    ``read_run`` converts them (integers, nulls as NaN)."""
+    import pyarrow as pa
+
+    arrays = [batch.column(c) for c in columns]
+    if all(a.type == pa.float64() and a.null_count == 0 for a in arrays):
+        return np.column_stack([a.to_numpy() for a in arrays]) if len(arrays[0]) else np.zeros((0, len(columns)))
+    out: np.ndarray = batch.to_pandas()[list(columns)].to_numpy(dtype=np.float64)
+    return out
 
 
 def _parquet(path: Path) -> Any:
@@ -110,7 +123,7 @@ def scan_sensor(path: Path, kind: str) -> SensorFile:
         t_parts, bad_parts, norm_parts = [], [], []
         col_bad = np.zeros(len(columns), dtype=bool)
         for batch in pf.iter_batches(batch_size=BATCH_ROWS, columns=list(columns)):
-            values = batch.to_pandas()[list(columns)].to_numpy(dtype=np.float64)
+            values = _values(batch, columns)
             finite = np.isfinite(values)
             bad = ~finite.all(axis=1)
             col_bad |= (~finite[bad]).any(axis=0)

@@ -119,3 +119,17 @@ def test_a_failed_write_leaves_the_old_table(sim, tmp_path):
         write(_table(0.0, 10).assign(qw=np.nan))
     assert not (out / "attitude" / "empty.parquet").exists()
     shutil.rmtree(out)
+
+
+def test_other_column_types_read_as_the_whole_table_does(sim, tmp_path):
+    """float32 and integer columns (another writer's) convert as read_run converts them."""
+    run = sim("fms", 31, 60).run
+    out = write_run(run, tmp_path / "run")
+    imu = run.imu.astype({"gx": np.float32, "gy": np.float32, "gz": np.float32})
+    imu["ax"] = np.round(imu["ax"] * 1000).astype(np.int64) / 1000.0  # still float64 ...
+    imu = imu.astype({"az": np.float32})
+    imu.to_parquet(out / "imu.parquet", index=False, row_group_size=1000)
+    whole, source = read_run(out), open_run(out)
+    n = whole.t_s.size
+    for i0, i1 in ((0, n), (1500, 2600)):
+        _frames_equal(source.window(i0, i1).imu, whole.window(i0, i1).imu)
