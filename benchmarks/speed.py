@@ -9,7 +9,9 @@ a fresh Python process runs `ahrsref smooth` on it, so peak memory (max RSS of
 that process and its window workers: ``wait4`` on it alone, and their summed
 proportional set size sampled every 20 ms; the simulation runs in a process of
 its own) belongs to the smoothing alone. Prints wall time, real-time
-factor, peak memory and the ratio of the longest to the shortest time.
+factor, peak memory, offlineVQF's time on the same samples (in-process: the
+reading not timed) and the ratio to it, and the ratio of the longest to the
+shortest time.
 ``--model nav`` smooths with the navigation model (the mission's speed and
 depth streams as body-frame velocity and depth); ``--drop-speed`` removes the
 speed stream and nominal speed first (the hand-held/lab form of the model,
@@ -94,6 +96,27 @@ def timed(cmd: list[str]) -> tuple[float, float]:
     return wall, max(usage.ru_maxrss, peak_tree[0]) / 1024
 
 
+def offline_vqf_seconds(run_dir: Path) -> float:
+    """offlineVQF (9D) on the run's samples, in this process (the reading not timed) [s]; NaN without vqf."""
+    try:
+        import vqf
+    except ImportError:
+        return float("nan")
+    import numpy as np
+    import pandas as pd
+
+    imu = pd.read_parquet(run_dir / "imu.parquet")
+    mag = pd.read_parquet(run_dir / "mag.parquet")
+    t = imu["t"].to_numpy()
+    gyr = np.ascontiguousarray(imu[["gx", "gy", "gz"]].to_numpy())
+    acc = np.ascontiguousarray(imu[["ax", "ay", "az"]].to_numpy())
+    m = np.ascontiguousarray(np.column_stack([np.interp(t, mag["t"].to_numpy(), mag[c].to_numpy())
+                                              for c in ("mx", "my", "mz")]))
+    t0 = time.perf_counter()
+    vqf.offlineVQF(gyr, acc, m, float(np.median(np.diff(t))))
+    return time.perf_counter() - t0
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--hours", type=float, nargs="+", default=[1.0, 10.0])
@@ -117,8 +140,8 @@ def main() -> None:
     times = []
     print(f"model {args.model}{', uncalibrated' if args.uncalibrated else ''}{', DVL + fixes' if args.aided else ''}"
           f"{', speed dropped' if args.drop_speed else ''}\n")
-    print("| log | samples | wall time | real-time factor | peak memory |")
-    print("|---|---|---|---|---|")
+    print("| log | samples | wall time | real-time factor | peak memory | offlineVQF in-process | ratio |")
+    print("|---|---|---|---|---|---|---|")
     with tempfile.TemporaryDirectory() as tmp:
         for h in hours:
             run_dir = Path(tmp) / f"run{h:g}h"
@@ -132,7 +155,9 @@ def main() -> None:
             extra = ["--params", str(Path(args.params).resolve())] if args.params else []
             wall, peak_mb = timed([exe, "--quiet", "smooth", str(run_dir), "--model", args.model, *extra])
             times.append(wall)
-            print(f"| {h:g} h | {n} | {wall:.1f} s | {h * 3600 / wall:.0f} x | {peak_mb:.0f} MB |", flush=True)
+            vqf_s = offline_vqf_seconds(run_dir)
+            print(f"| {h:g} h | {n} | {wall:.1f} s | {h * 3600 / wall:.0f} x | {peak_mb:.0f} MB | {vqf_s:.2f} s "
+                  f"| {wall / vqf_s:.0f} x |", flush=True)
     if len(times) > 1:
         print(f"\nratio {hours[-1]:g} h / {hours[0]:g} h: {times[-1] / times[0]:.1f} (lengths ratio "
               f"{hours[-1] / hours[0]:g})")
