@@ -7,7 +7,7 @@ calibrate step of a real pipeline; ``--uncalibrated`` writes none, and the
 graph then estimates the hard iron); then
 a fresh Python process runs `ahrsref smooth` on it, so peak memory (max RSS of
 that process and its window workers: ``wait4`` on it alone, and their summed
-proportional set size sampled every 20 ms; the simulation runs in a process of
+proportional set size sampled every 0.2 s; the simulation runs in a process of
 its own) belongs to the smoothing alone. Prints wall time, real-time
 factor, peak memory, offlineVQF's time on the same samples (in-process: the
 reading not timed) and the ratio to it, and the ratio of the longest to the
@@ -70,7 +70,8 @@ def _tree_pss_kb(pid: int) -> int:
 def timed(cmd: list[str]) -> tuple[float, float]:
     """Run ``cmd``; (wall time [s], peak memory [MB]): the larger of its own peak RSS (``wait4`` on
     that child alone) and the peak of the summed proportional set size of it and its window
-    workers, sampled every 20 ms (a page shared by forked processes counts once)."""
+    workers, sampled every 0.2 s (a page shared by forked processes counts once; sampling more often
+    slowed the run measured: reading smaps_rollup holds its memory map lock)."""
     import threading
 
     peak_tree = [0]
@@ -80,7 +81,7 @@ def timed(cmd: list[str]) -> tuple[float, float]:
         done = threading.Event()
 
         def sample() -> None:
-            while not done.wait(0.02):
+            while not done.wait(0.2):
                 peak_tree[0] = max(peak_tree[0], _tree_pss_kb(proc.pid))
 
         sampler = threading.Thread(target=sample, daemon=True)
