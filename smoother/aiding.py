@@ -42,7 +42,7 @@ import numpy as np
 
 from ahrsref.datasets.run import Run
 from ahrsref.errors import InputError
-from ahrsref.geometry import quat_to_matrix, skew
+from ahrsref.geometry import quat_to_matrix
 from ahrsref.smoother.keys import V, X
 from ahrsref.smoother.params import SmootherParams
 
@@ -57,22 +57,36 @@ _FREE_M = 1e4
 def dvl_error(r_nb: np.ndarray, v_n: np.ndarray, r_bd: np.ndarray, lever_b: np.ndarray, omega_b: np.ndarray,
               z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Residual (3,) [m/s], its Jacobians wrt the Pose3 (3, 6) and the velocity (3, 3)."""
+    return dvl_residual(r_nb, v_n, np.ascontiguousarray(r_bd.T), _cross(omega_b, lever_b), z)
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+def dvl_residual(r_nb: np.ndarray, v_n: np.ndarray, r_db: np.ndarray, arm_b: np.ndarray,
+                 z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`dvl_error` with the factor's constants done once: ``r_db`` = R_bd^T, ``arm_b`` = omega x r.
+    Plain 3-vector arithmetic: it runs per factor per iteration (np.cross cost 40 us a call)."""
     v_b = r_nb.T @ v_n
-    e = r_bd.T @ (v_b + np.cross(omega_b, lever_b)) - z
+    e = r_db @ (v_b + arm_b) - z
+    x, y, w = v_b
+    skew_v = np.array([[0.0, -w, y], [w, 0.0, -x], [-y, x, 0.0]])
     h_pose = np.zeros((3, 6))
-    h_pose[:, :3] = r_bd.T @ skew(v_b)
-    return e, h_pose, r_bd.T @ r_nb.T
+    h_pose[:, :3] = r_db @ skew_v
+    return e, h_pose, r_db @ r_nb.T
 
 
 def dvl_factor(key_x: int, key_v: int, z: np.ndarray, r_bd: np.ndarray, lever_b: np.ndarray,
                omega_b: np.ndarray, model: Any) -> Any:
     """``CustomFactor`` on (Pose3 X(k), velocity V(k)) for one DVL velocity ``z`` [m/s]."""
     z, r_bd, lever_b, omega_b = (np.array(a, dtype=np.float64) for a in (z, r_bd, lever_b, omega_b))
+    r_db, arm_b = np.ascontiguousarray(r_bd.T), _cross(omega_b, lever_b)
 
     def error(this: Any, values: Any, jacobians: Any) -> np.ndarray:
         keys = this.keys()
-        e, h_pose, h_v = dvl_error(values.atPose3(keys[0]).rotation().matrix(), values.atVector(keys[1]),
-                                   r_bd, lever_b, omega_b, z)
+        e, h_pose, h_v = dvl_residual(values.atPose3(keys[0]).rotation().matrix(), values.atVector(keys[1]),
+                                      r_db, arm_b, z)
         if jacobians is not None:  # assigned item by item, exact shapes (GTSAM_NOTES pitfall 4)
             jacobians[0] = h_pose
             jacobians[1] = h_v

@@ -544,8 +544,17 @@ def _aided_heading_evidence(widened: SmootherResult, inp: NavInputs, r_kf: np.nd
 
 def smooth_nav(run: RunLike, params: SmootherParams | None = None,
                calibration: Calibration | dict[str, Any] | None = None, workers: int = 1) -> SmootherResult:
-    """Smooth ``run`` with the navigation model (gaps and long runs as `smooth_attitude`)."""
-    return smooth_in_parts(run, params or SmootherParams(), as_calibration(calibration), solve_nav_part, workers)
+    """Smooth ``run`` with the navigation model (gaps and long runs as `smooth_attitude`; with DVL or
+    position aiding in windows of ``aided_window_s``)."""
+    return smooth_in_parts(run, _nav_windows(run, params or SmootherParams()), as_calibration(calibration),
+                           solve_nav_part, workers)
+
+
+def _nav_windows(run: RunLike, params: SmootherParams) -> SmootherParams:
+    """``params`` with ``window_s`` = ``aided_window_s`` when the run has DVL or position aiding."""
+    if "dvl" in run.aiding or "position" in run.aiding:
+        return replace(params, window_s=params.aided_window_s)
+    return params
 
 
 def smooth(run: RunLike, params: SmootherParams | None = None,
@@ -565,5 +574,7 @@ def smooth_stream(run: RunLike, sink: Callable[[SmootherResult], None], params: 
     """`smooth`, each window's kept rows handed to ``sink`` in time order as they are solved
     (`ahrsref.smoother.parts.stream_in_parts`): for a run read window by window
     (`ahrsref.datasets.stream.RunSource`) memory is bounded by a window, not by the log."""
-    solve = solve_nav_part if choose_model(run, model) == "nav" else solve_attitude_part
-    return stream_in_parts(run, params or SmootherParams(), as_calibration(calibration), solve, sink, workers)
+    nav = choose_model(run, model) == "nav"
+    p = _nav_windows(run, params or SmootherParams()) if nav else params or SmootherParams()
+    return stream_in_parts(run, p, as_calibration(calibration), solve_nav_part if nav else solve_attitude_part,
+                           sink, workers)
