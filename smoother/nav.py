@@ -544,17 +544,15 @@ def _aided_heading_evidence(widened: SmootherResult, inp: NavInputs, r_kf: np.nd
 
 def smooth_nav(run: RunLike, params: SmootherParams | None = None,
                calibration: Calibration | dict[str, Any] | None = None, workers: int = 1) -> SmootherResult:
-    """Smooth ``run`` with the navigation model (gaps and long runs as `smooth_attitude`; with DVL or
-    position aiding in windows of ``aided_window_s``)."""
+    """Smooth ``run`` with the navigation model (gaps and long runs as `smooth_attitude`, in windows
+    of ``nav_window_s``)."""
     return smooth_in_parts(run, _nav_windows(run, params or SmootherParams()), as_calibration(calibration),
                            solve_nav_part, workers)
 
 
 def _nav_windows(run: RunLike, params: SmootherParams) -> SmootherParams:
-    """``params`` with ``window_s`` = ``aided_window_s`` when the run has DVL or position aiding."""
-    if "dvl" in run.aiding or "position" in run.aiding:
-        return replace(params, window_s=params.aided_window_s)
-    return params
+    """``params`` with ``window_s`` = ``nav_window_s`` (the navigation model's windows)."""
+    return replace(params, window_s=params.nav_window_s)
 
 
 def smooth(run: RunLike, params: SmootherParams | None = None,

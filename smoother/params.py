@@ -183,12 +183,13 @@ class SmootherParams:
             "the length, and with a field the windows are independent, solved on all cores at once (an hour "
             "is two windows: 3.4 s instead of 5.6 s in-process on 2 cores, the attitude within 0.003 deg of "
             "one solve; at least 10 s: a window must hold many keyframes)")
-    aided_window_s: float = param(
+    nav_window_s: float = param(
         3600.0, unit="s", lo=10.0, hi=86400.0,
-        doc="`window_s` of a run with DVL or position aiding: its heading comes from the DVL track between "
-            "fixes, weakly held near a window's ends (1 h mission, 30 uT over 1500-2100 s, two 31 min windows "
-            "meeting inside the disturbance: heading RMS there 0.52 deg instead of 0.29, roll 0.17 instead of "
-            "0.03)")
+        doc="`window_s` of the navigation model. 1 h mission, 30 uT on the field over 1500-2100 s, two 31 min "
+            "windows meeting inside the disturbance: with DVL and fixes the heading RMS there was 0.52 deg "
+            "instead of 0.29 (the aided heading, from the DVL track between fixes, is weakly held near a "
+            "window's ends), and without them the second window's roll erred by 0.2-0.3 deg to its end "
+            "instead of 0.03 (a window that starts in a disturbed field); one 1 h window has neither")
     window_overlap_s: float = param(
         120.0, unit="s", lo=0.0, hi=3600.0,
         doc="overlap of those windows (used up to a quarter of the window)")

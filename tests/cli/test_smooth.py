@@ -89,3 +89,11 @@ def test_calibration_key_misspelled(sim, tmp_path: Path, capsys):
     (d / "calibration.json").write_text('{"mag": {"hard_iron_ut": [1, 2, 3]}, "notes": "extra keys are fine"}')
     assert main(["smooth", str(d)]) == 2
     assert "key mag.'hard_iron_ut' looks like mag.'hard_iron_uT'" in capsys.readouterr().err
+
+
+def test_workers_must_be_at_least_one(sim, tmp_path: Path, capsys):
+    d = write_run(sim("fms", 4, 60).run, tmp_path / "run")
+    assert main(["smooth", str(d), "-q", "--workers", "0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--workers 0: expected a whole number of processes, at least 1" in err[0]
+    assert not (d / "attitude" / "smoothed.parquet").exists()
