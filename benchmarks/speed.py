@@ -7,8 +7,9 @@ calibrate step of a real pipeline; ``--uncalibrated`` writes none, and the
 graph then estimates the hard iron); then
 a fresh Python process runs `ahrsref smooth` on it, so peak memory (max RSS of
 that process and its window workers: ``wait4`` on it alone, and their summed
-proportional set size sampled every 0.2 s; the simulation runs in a process of
-its own) belongs to the smoothing alone. Prints wall time, real-time
+proportional set size sampled every 0.2 s in a run of its own, since sampling
+slows the run; the simulation runs in a process of its own) belongs to the
+smoothing alone. ``--repeat R`` prints the median of R timed runs. Prints wall time, real-time
 factor, peak memory, offlineVQF's time on the same samples (in-process: the
 reading not timed) and the ratio to it, and the ratio of the longest to the
 shortest time.
@@ -23,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -67,11 +69,12 @@ def _tree_pss_kb(pid: int) -> int:
     return total
 
 
-def timed(cmd: list[str]) -> tuple[float, float]:
-    """Run ``cmd``; (wall time [s], peak memory [MB]): the larger of its own peak RSS (``wait4`` on
-    that child alone) and the peak of the summed proportional set size of it and its window
-    workers, sampled every 0.2 s (a page shared by forked processes counts once; sampling more often
-    slowed the run measured: reading smaps_rollup holds its memory map lock)."""
+def timed(cmd: list[str], sample_memory: bool = False) -> tuple[float, float]:
+    """Run ``cmd``; (wall time [s], peak memory [MB]): its own peak RSS (``wait4`` on that child
+    alone), and with ``sample_memory`` the larger of that and the peak of the summed
+    proportional set size of it and its window workers, sampled every 0.2 s (a page shared by
+    forked processes counts once). Sampling slows the run measured (reading smaps_rollup holds
+    its memory-map lock: 0.3-0.5 s on the hour), so `main` times runs without it."""
     import threading
 
     peak_tree = [0]
@@ -85,11 +88,13 @@ def timed(cmd: list[str]) -> tuple[float, float]:
                 peak_tree[0] = max(peak_tree[0], _tree_pss_kb(proc.pid))
 
         sampler = threading.Thread(target=sample, daemon=True)
-        sampler.start()
+        if sample_memory:
+            sampler.start()
         _, status, usage = os.wait4(proc.pid, 0)
         wall = time.perf_counter() - t0
         done.set()
-        sampler.join()
+        if sample_memory:
+            sampler.join()
         proc.returncode = os.waitstatus_to_exitcode(status)
         if proc.returncode:
             err.seek(0)
@@ -129,6 +134,8 @@ def main() -> None:
     ap.add_argument("--uncalibrated", action="store_true",
                     help="write no calibration.json: the graph then estimates the hard iron (mag_states auto)")
     ap.add_argument("--params", help="smoother parameters (TOML), passed to `ahrsref smooth --params`")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="smooth each length this many times and print the median wall time (and the largest peak)")
     ap.add_argument("--make", help=argparse.SUPPRESS)  # internal: simulate one run folder here and exit
     args = ap.parse_args()
     if args.make:
@@ -154,7 +161,9 @@ def main() -> None:
                                            ("--uncalibrated", args.uncalibrated)) if on]
             n = int(subprocess.run(make, check=True, capture_output=True, text=True).stdout.split()[-1])
             extra = ["--params", str(Path(args.params).resolve())] if args.params else []
-            wall, peak_mb = timed([exe, "--quiet", "smooth", str(run_dir), "--model", args.model, *extra])
+            cmd = [exe, "--quiet", "smooth", str(run_dir), "--model", args.model, *extra]
+            wall = statistics.median(timed(cmd)[0] for _ in range(max(1, args.repeat)))
+            peak_mb = timed(cmd, sample_memory=True)[1]  # a run of its own: sampling slows it
             times.append(wall)
             vqf_s = offline_vqf_seconds(run_dir)
             print(f"| {h:g} h | {n} | {wall:.1f} s | {h * 3600 / wall:.0f} x | {peak_mb:.0f} MB | {vqf_s:.2f} s "
