@@ -102,7 +102,8 @@ def solve_windows(run: RunLike, params: SmootherParams, calibration: Calibration
                          f"{shortest:g} s: one gravity window, gravity_window_s)")
     windows = plan_windows(run, params)
     solvable = sum(w.solve_from is not None for w in windows)
-    if run.has_mag and workers > 1 and solvable > 1:
+    # workers are forked (the parent's imports and calibration shared); where fork does not exist, one process
+    if run.has_mag and workers > 1 and solvable > 1 and "fork" in multiprocessing.get_all_start_methods():
         pieces = _parallel(run, params, calibration, solve_part, windows, min(workers, solvable))
     else:
         pieces = _in_order(run, params, calibration, solve_part, windows, handover=not run.has_mag)
