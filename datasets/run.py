@@ -309,22 +309,32 @@ def read_attitude(run_dir: str | os.PathLike[str], name: str) -> pd.DataFrame:
     return v.validate_attitude(_read_parquet(path), str(path))
 
 
+def imu_table(root: Path) -> Path:
+    """``RUN/imu.parquet``, which every run has (else a one-line error)."""
+    path = root / "imu.parquet"
+    if not path.is_file():
+        raise InputError(f"{path}: file not found (every run needs imu.parquet)")
+    return path
+
+
+def read_aiding(root: Path) -> dict[str, pd.DataFrame]:
+    """Every ``RUN/aiding/NAME.parquet``, checked: name -> table."""
+    return {p.stem: v.validate_aiding(_read_parquet(p), p.stem, str(p))
+            for p in sorted((root / "aiding").glob("*.parquet"))}
+
+
 def read_run(run_dir: str | os.PathLike[str]) -> Run:
     """Read a run folder and validate every table in it."""
     root = Path(run_dir)
     meta = read_meta(root)
-    imu_path = root / "imu.parquet"
-    if not imu_path.is_file():
-        raise InputError(f"{imu_path}: file not found (every run needs imu.parquet)")
+    imu_path = imu_table(root)
     imu = v.validate_imu(_read_parquet(imu_path), str(imu_path))
     mag_path = root / "mag.parquet"
     mag = v.validate_mag(_read_parquet(mag_path), str(mag_path)) if mag_path.is_file() else None
     attitude = {}
     for p in sorted((root / "attitude").glob("*.parquet")):
         attitude[p.stem] = v.validate_attitude(_read_parquet(p), str(p))
-    aiding = {}
-    for p in sorted((root / "aiding").glob("*.parquet")):
-        aiding[p.stem] = v.validate_aiding(_read_parquet(p), p.stem, str(p))
+    aiding = read_aiding(root)
     sc_path = root / "scored.parquet"
     scored = v.validate_scored(_read_parquet(sc_path), str(sc_path)) if sc_path.is_file() else None
     return Run(imu=imu, meta=meta, mag=mag, attitude=attitude, aiding=aiding, scored=scored)

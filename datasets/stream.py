@@ -32,7 +32,7 @@ import pandas as pd
 
 from ahrsref.atomic import atomic_file
 from ahrsref.datasets import validate as v
-from ahrsref.datasets.run import Run, check_name, margin_rows, parquet_error, read_meta
+from ahrsref.datasets.run import Run, check_name, imu_table, margin_rows, parquet_error, read_aiding, read_meta
 from ahrsref.errors import InputError
 
 #: Rows decoded at a time while scanning or reading a window.
@@ -214,19 +214,10 @@ def open_run(run_dir: str | os.PathLike[str]) -> RunSource:
     """Check a run folder as `read_run` does, keeping imu and mag on disk (see the module docs)."""
     root = Path(run_dir)
     meta = read_meta(root)
-    imu_path = root / "imu.parquet"
-    if not imu_path.is_file():
-        raise InputError(f"{imu_path}: file not found (every run needs imu.parquet)")
-    imu = scan_sensor(imu_path, "imu")
+    imu = scan_sensor(imu_table(root), "imu")
     mag_path = root / "mag.parquet"
     mag = scan_sensor(mag_path, "mag") if mag_path.is_file() else None
-    aiding = {}
-    for p in sorted((root / "aiding").glob("*.parquet")):
-        try:
-            df = pd.read_parquet(p, engine="pyarrow")
-        except Exception as exc:  # pyarrow raises several types for damaged files
-            raise parquet_error(p, exc) from None
-        aiding[p.stem] = v.validate_aiding(df, p.stem, str(p))
+    aiding = read_aiding(root)
     return RunSource(meta=meta, imu=imu, mag=mag, aiding=aiding)
 
 
