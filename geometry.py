@@ -45,17 +45,24 @@ def quat_normalize(q_wxyz: ArrayLike) -> FloatArray:
     equal; rows that are all NaN stay NaN.
     """
     q = _as_float(q_wxyz)
-    n = np.linalg.norm(q, axis=-1, keepdims=True)
-    out = q / n
-    return np.where(out[..., :1] < 0.0, -out, out)
+    s = 1.0 / np.sqrt(_dot(q, q))
+    s = np.where(q[..., 0] < 0.0, -s, s)  # one scale per row: the sign and the norm together
+    out: FloatArray = q * s[..., None]
+    return out
+
+
+def _dot(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Row-wise dot product over the last axis (einsum: no (N, k) temporary)."""
+    out: FloatArray = np.einsum("...i,...i->...", a, b)
+    return out
 
 
 def quat_multiply(p_wxyz: ArrayLike, q_wxyz: ArrayLike) -> FloatArray:
     """Hamilton product ``p * q`` (apply ``q`` first, then ``p``)."""
-    p = _as_float(p_wxyz)
-    q = _as_float(q_wxyz)
-    pw, px, py, pz = np.moveaxis(p, -1, 0)
-    qw, qx, qy, qz = np.moveaxis(q, -1, 0)
+    # the components as contiguous rows (a column of an (N, 4) array is strided, and
+    # each of the 16 products below would walk it)
+    pw, px, py, pz = np.ascontiguousarray(np.moveaxis(_as_float(p_wxyz), -1, 0))
+    qw, qx, qy, qz = np.ascontiguousarray(np.moveaxis(_as_float(q_wxyz), -1, 0))
     return np.stack(
         [
             pw * qw - px * qx - py * qy - pz * qz,
@@ -132,31 +139,36 @@ def matrix_to_quat(r: ArrayLike) -> FloatArray:
 def quat_from_rotvec(rotvec: ArrayLike) -> FloatArray:
     """Exponential map: rotation vector [rad] (axis * angle) to quaternion."""
     v = _as_float(rotvec)
-    angle = np.linalg.norm(v, axis=-1, keepdims=True)
+    angle = np.sqrt(_dot(v, v))
     half = 0.5 * angle
     # sin(half)/angle, with its Taylor series near zero
     small = angle < 1e-8
-    safe = np.where(small, 1.0, angle)
-    k = np.where(small, 0.5 - angle**2 / 48.0, np.sin(half) / safe)
-    return np.concatenate([np.cos(half), v * k], axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        k = np.where(small, 0.5 - angle**2 / 48.0, np.sin(half) / angle)
+    out = np.empty((*v.shape[:-1], 4))
+    out[..., 0] = np.cos(half)
+    np.multiply(v, k[..., None], out=out[..., 1:])
+    return out
 
 
 def quat_to_rotvec(q_wxyz: ArrayLike) -> FloatArray:
     """Logarithm map: quaternion to rotation vector [rad], angle in [0, pi]."""
     q = quat_normalize(q_wxyz)
-    w = np.clip(q[..., :1], -1.0, 1.0)
+    w = np.clip(q[..., 0], -1.0, 1.0)
     v = q[..., 1:]
-    s = np.linalg.norm(v, axis=-1, keepdims=True)
+    s = np.sqrt(_dot(v, v))
     angle = 2.0 * np.arctan2(s, w)
     small = s < 1e-12
-    k = np.where(small, 2.0 / np.where(w == 0, 1.0, w), angle / np.where(small, 1.0, s))
-    return v * k
+    with np.errstate(divide="ignore", invalid="ignore"):
+        k = np.where(small, 2.0 / np.where(w == 0, 1.0, w), angle / s)
+    out: FloatArray = v * k[..., None]
+    return out
 
 
 def quat_angle(q_wxyz: ArrayLike) -> FloatArray:
     """Rotation angle [rad] in [0, pi] of each quaternion."""
     q = _as_float(q_wxyz)
-    w = np.abs(q[..., 0]) / np.linalg.norm(q, axis=-1)
+    w = np.abs(q[..., 0]) / np.sqrt(_dot(q, q))
     return 2.0 * np.arccos(np.clip(w, -1.0, 1.0))
 
 
@@ -167,9 +179,17 @@ def quat_slerp(q0_wxyz: ArrayLike, q1_wxyz: ArrayLike, frac: ArrayLike) -> Float
     """
     q0 = quat_normalize(q0_wxyz)
     q1 = quat_normalize(q1_wxyz)
-    f = _as_float(frac)[..., None]
-    dq = quat_multiply(quat_conjugate(q0), q1)
-    return quat_normalize(quat_multiply(q0, quat_from_rotvec(quat_to_rotvec(dq) * f)))
+    f = _as_float(frac)
+    # q0 (q0^-1 q1)^f = w0 q0 + w1 q1 on the 4-sphere, theta the angle between the
+    # two 4-vectors (q1's sign flipped for the short way): w0 = sin((1-f) theta) / sin(theta),
+    # w1 = sin(f theta) / sin(theta), written with sinc so theta -> 0 stays exact
+    q1 = np.where((_dot(q0, q1) < 0.0)[..., None], -q1, q1)
+    a, b = q1 - q0, q1 + q0
+    x = (2.0 / np.pi) * np.arctan2(np.sqrt(_dot(a, a)), np.sqrt(_dot(b, b)))  # theta / pi
+    s = np.sinc(x)
+    w0 = (1.0 - f) * np.sinc((1.0 - f) * x) / s
+    w1 = f * np.sinc(f * x) / s
+    return quat_normalize(q0 * w0[..., None] + q1 * w1[..., None])
 
 
 def quat_interp(t_s: ArrayLike, q_wxyz: ArrayLike, t_new_s: ArrayLike) -> FloatArray:

@@ -29,19 +29,30 @@ def window_mean(values: np.ndarray, t: np.ndarray, t_query: np.ndarray, half_s: 
     Cumulative sums, so O(N + Q) whatever the window. A window holding no
     sample (a query beyond the data) takes the nearest one.
     """
-    c = np.vstack([np.zeros((1, values.shape[1])), np.cumsum(values, axis=0)])
+    return _window_mean(values, *_window_bounds(t, t_query, half_s))
+
+
+def _window_bounds(t: np.ndarray, t_query: np.ndarray, half_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) sample indices of each query's window (at least one sample)."""
     lo = np.minimum(np.searchsorted(t, t_query - half_s, side="left"), t.size - 1)  # rounding can pass the end
     hi = np.searchsorted(t, t_query + half_s, side="right")
-    hi = np.maximum(hi, lo + 1)
+    return lo, np.maximum(hi, lo + 1)
+
+
+def _window_mean(values: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    c = np.empty((values.shape[0] + 1, values.shape[1]))
+    c[0] = 0.0
+    np.cumsum(values, axis=0, out=c[1:])
     out: np.ndarray = (c[hi] - c[lo]) / (hi - lo)[:, None]
     return out
 
 
 def window_std(values: np.ndarray, t: np.ndarray, t_query: np.ndarray, half_s: float) -> tuple[np.ndarray, np.ndarray]:
     """(mean (Q, D), population standard deviation (Q, D)) over the same centred windows."""
-    m1 = window_mean(values, t, t_query, half_s)
-    m2 = window_mean(values**2, t, t_query, half_s)
-    return m1, np.sqrt(np.maximum(m2 - m1**2, 0.0))
+    d = values.shape[1]
+    m = _window_mean(np.hstack([values, values**2]), *_window_bounds(t, t_query, half_s))
+    m1 = m[:, :d]
+    return m1, np.sqrt(np.maximum(m[:, d:] - m1**2, 0.0))
 
 
 def spans(mask: np.ndarray) -> list[tuple[int, int]]:
@@ -90,8 +101,8 @@ def rest_mask(t: np.ndarray, gyro: np.ndarray, accel: np.ndarray, thresholds: Re
     """(Q,) bool: at rest at each query time (default: every sample time)."""
     tq = t if t_query is None else t_query
     half = thresholds.window_s / 2
-    g1, sd_g = window_std(gyro, t, tq, half)
-    a1, sd_a = window_std(accel, t, tq, half)
+    m1, sd = window_std(np.hstack([gyro, accel]), t, tq, half)  # one pass for both sensors
+    g1, a1, sd_g, sd_a = m1[:, :3], m1[:, 3:], sd[:, :3], sd[:, 3:]
     still: np.ndarray = (sd_g.max(axis=1) < thresholds.gyro_std_rad_s) & (
         sd_a.max(axis=1) < thresholds.accel_std_m_s2)
     if math.isfinite(thresholds.gravity_dev_m_s2):

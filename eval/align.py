@@ -25,6 +25,8 @@ Model and signs (DESIGN.md, all "estimate minus reference"):
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -67,6 +69,17 @@ class Alignment:
         return out
 
 
+def in_threads(*calls: Callable[[], Any]) -> list[Any]:
+    """The results of ``calls``, run side by side in threads. numpy lets go of the GIL
+    inside its loops over large arrays, so array work on two cores takes about half
+    the time; an exception of a call is raised here."""
+    if len(calls) < 2:
+        return [c() for c in calls]
+    with ThreadPoolExecutor(max_workers=len(calls)) as pool:
+        futures = [pool.submit(c) for c in calls]
+        return [f.result() for f in futures]
+
+
 def body_rates(t: np.ndarray, q: np.ndarray, baseline_s: float = 0.0) -> np.ndarray:
     """(N, 3) body rates [rad/s] from an attitude series: log(q_{k-L}^-1 q_{k+L}) over
     the time between them, with L samples each side making up ``baseline_s`` (at
@@ -102,14 +115,18 @@ def time_offset(t_est: np.ndarray, q_est: np.ndarray, t_ref: np.ndarray, q_ref: 
                      f"{4 * max_offset_s:g} s")
         return 0.0
     grid = np.arange(t0, t1, dt)
-    we = np.interp(grid, te, np.linalg.norm(body_rates(te, qe, RATE_BASELINE_S), axis=1))
-    wr = np.interp(grid, tr, np.linalg.norm(body_rates(tr, qr, RATE_BASELINE_S), axis=1))
+
+    def rate_on_grid(t: np.ndarray, q: np.ndarray) -> np.ndarray:
+        out: np.ndarray = np.interp(grid, t, np.linalg.norm(body_rates(t, q, RATE_BASELINE_S), axis=1))
+        return out
+
+    we, wr = in_threads(lambda: rate_on_grid(te, qe), lambda: rate_on_grid(tr, qr))
     we, wr = we - we.mean(), wr - wr.mean()
     lags = round(max_offset_s / dt)
     n = grid.size
     core = slice(lags, n - lags)
     # |w_est|(t) = |w_ref|(t - tau): correlate est at k with ref at k - lag
-    c = np.array([float(np.dot(we[core], wr[lags - k:n - lags - k])) for k in range(-lags, lags + 1)])
+    c = _lagged_dots(we[core], wr, 2 * lags)[::-1]
     scale = float(np.linalg.norm(we[core]) * np.linalg.norm(wr))
     if not np.isfinite(c).all() or scale <= 0 or c.max() <= 1e-3 * scale:
         notes.append("time offset not estimated: the rates of the two series do not correlate "
@@ -131,6 +148,15 @@ def time_offset(t_est: np.ndarray, q_est: np.ndarray, t_ref: np.ndarray, q_ref: 
     else:
         frac = 0.0
     return (i - lags + frac) * dt
+
+
+def _lagged_dots(a: np.ndarray, b: np.ndarray, k_max: int) -> np.ndarray:
+    """``[dot(a, b[k:k + a.size]) for k in 0..k_max]`` (``b.size >= a.size + k_max``), by FFT:
+    O(N log N) instead of O(N k_max)."""
+    size = 1 << int(np.ceil(np.log2(a.size + b.size)))
+    full = np.fft.irfft(np.conj(np.fft.rfft(a, size)) * np.fft.rfft(b, size), size)
+    out: np.ndarray = full[:k_max + 1]
+    return out
 
 
 def mount_from_rates(w_est: np.ndarray, w_ref: np.ndarray) -> np.ndarray | None:
@@ -179,7 +205,7 @@ def align(t_est: np.ndarray, q_est: np.ndarray, t_ref: np.ndarray, q_ref: np.nda
     qe, qr, te = q_est[ok], q_r[ok], t_est[ok]
     r_mount = np.eye(3)
     if "mount" in what:
-        w_e, w_r = body_rates(te, qe, RATE_BASELINE_S), body_rates(te, qr, RATE_BASELINE_S)
+        w_e, w_r = in_threads(lambda: body_rates(te, qe, RATE_BASELINE_S), lambda: body_rates(te, qr, RATE_BASELINE_S))
         fit = mount_from_rates(w_e, w_r)
         if fit is not None:
             r_mount = fit

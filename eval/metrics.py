@@ -77,15 +77,22 @@ def segments(t: np.ndarray, q_ref: np.ndarray, rest: np.ndarray | None = None) -
     w_n = quat_rotate(qq, w_b)
     dt = float(np.median(np.diff(tt)))
     k = max(1, min(round(1.0 / dt), tt.size))
-    kern = np.ones(k) / k
-    rate = np.degrees(np.convolve(np.linalg.norm(w_b, axis=1), kern, mode="same"))
-    yaw = np.degrees(np.abs(np.convolve(w_n[:, 2], kern, mode="same")))
+    rate = np.degrees(_moving_mean(np.linalg.norm(w_b, axis=1), k))
+    yaw = np.degrees(np.abs(_moving_mean(w_n[:, 2], k)))
     idx = np.flatnonzero(ok)
     still = rest[idx] if rest is not None else rate < REST_RATE_DEG_S
     out["rest"][idx] = still
     out["motion"][idx] = ~still
     out["turn"][idx] = yaw >= TURN_RATE_DEG_S
     out["straight"][idx] = yaw < TURN_RATE_DEG_S
+    return out
+
+
+def _moving_mean(x: np.ndarray, k: int) -> np.ndarray:
+    """``np.convolve(x, ones(k) / k, mode="same")`` (zeros beyond the ends) from cumulative sums: O(N), not O(N k)."""
+    c = np.concatenate([[0.0], np.cumsum(x)])
+    i = np.arange(x.size) + (k - 1) // 2
+    out: np.ndarray = (c[np.minimum(i + 1, x.size)] - c[np.clip(i - k + 1, 0, x.size)]) / k
     return out
 
 

@@ -101,30 +101,59 @@ def calibration_plots(raw_ut: np.ndarray, cal: Any, out_dir: Path, level: np.nda
     return paths
 
 
+#: The score figures, in the order `score_plots` writes them.
+SCORE_PLOT_NAMES = ("errors_time.png", "errors_hist.png", "attitude_time.png")
+#: Time buckets of a long series drawn as its min-max envelope (a 1000-pixel-wide
+#: axis shows no more, and a one-sample spike still shows).
+ENVELOPE_BUCKETS = 2000
+
+
+def envelope(t: np.ndarray, y: np.ndarray, buckets: int = ENVELOPE_BUCKETS) -> tuple[np.ndarray, np.ndarray]:
+    """A series thinned for drawing: per time bucket its minimum and maximum (NaN
+    ignored; a bucket of NaN stays NaN, so gaps stay gaps). Fewer samples than
+    2 x ``buckets``: returned as they are."""
+    if t.size <= 2 * buckets:
+        return t, y
+    edges = np.linspace(0, t.size, buckets + 1).astype(np.int64)[:-1]
+    with np.errstate(invalid="ignore"):
+        lo, hi = np.fmin.reduceat(y, edges), np.fmax.reduceat(y, edges)
+    mid = np.append(edges, t.size)
+    tt = np.repeat(0.5 * (t[mid[:-1]] + t[np.maximum(mid[1:] - 1, 0)]), 2)
+    yy = np.empty(2 * buckets)
+    yy[0::2], yy[1::2] = lo, hi
+    return tt, yy
+
+
+def _layout(fig: Any, top: float = 0.93) -> None:
+    """Fixed margins (tight_layout measured every text box, and took as long as drawing)."""
+    fig.subplots_adjust(left=0.08, right=0.98, bottom=0.08, top=top, hspace=0.25, wspace=0.25)
+
+
 def score_plots(res: Any, out_dir: Path) -> list[Path]:
     """Score figures for a `ScoreResult`: ``errors_time.png`` (roll, pitch, heading
     error over time with the reference's 3-sigma band and the spec limits),
     ``errors_hist.png`` and ``attitude_time.png`` (both attitudes over time:
-    the heading panel is the seed paper's Figure 5 / 8 view)."""
+    the heading panel is the seed paper's Figure 5 / 8 view). Long series are
+    drawn as their min-max envelope (`envelope`)."""
     from ahrsref.geometry import quat_to_euler_zyx
 
     out_dir.mkdir(parents=True, exist_ok=True)
     t = res.t_s - res.t_s[0]
     m = res.mask
-    step = max(1, t.size // 20000)
-    sl = slice(None, None, step)
     names = ("roll", "pitch", "heading")
     limits = (res.roll_pitch_limit_deg, res.roll_pitch_limit_deg, res.heading_limit_deg)
-    paths = []
+    paths = [out_dir / n for n in SCORE_PLOT_NAMES]
 
     fig = _figure((10, 8))
     axes = fig.subplots(3, 1, sharex=True)
     for i, (a, k, lim) in enumerate(zip(axes, names, limits, strict=True)):
-        e = np.where(m, res.errors_deg[k], np.nan)
-        a.plot(t[sl], e[sl], lw=0.8, label=f"{res.estimate} - {res.reference}")
+        a.plot(*envelope(t, np.where(m, res.errors_deg[k], np.nan)), lw=0.8,
+               label=f"{res.estimate} - {res.reference}")
         if res.ref_sigma_deg is not None:
-            s3 = 3 * res.ref_sigma_deg[:, i]
-            a.fill_between(t[sl], -s3[sl], s3[sl], color="0.6", alpha=0.4, label="reference 3 sigma")
+            ts, s3 = envelope(t, 3 * res.ref_sigma_deg[:, i])
+            if ts.size < t.size:  # the band's outer edge: each bucket's largest sigma
+                ts, s3 = ts[1::2], s3[1::2]
+            a.fill_between(ts, -s3, s3, color="0.6", alpha=0.4, label="reference 3 sigma")
         for sgn in (-1, 1):
             a.axhline(sgn * lim, color="r", ls="--", lw=0.8)
         a.set_ylabel(f"{k} error [deg]")
@@ -132,9 +161,8 @@ def score_plots(res: Any, out_dir: Path) -> list[Path]:
     axes[0].legend(loc="upper right", fontsize=8)
     axes[-1].set_xlabel("time [s]")
     fig.suptitle(f"{res.run_name}: {res.estimate} against {res.reference} (red: spec limits)")
-    fig.tight_layout()
-    paths.append(out_dir / "errors_time.png")
-    fig.savefig(paths[-1], dpi=100)
+    _layout(fig)
+    fig.savefig(paths[0], dpi=100)
 
     fig = _figure((12, 3.6))
     axes = fig.subplots(1, 3)
@@ -142,30 +170,29 @@ def score_plots(res: Any, out_dir: Path) -> list[Path]:
         e = res.errors_deg[k][m]
         lo, hi = float(e.min()), float(e.max())
         pad = max(1e-6, 1e-3 * max(abs(lo), abs(hi)))  # a constant error still gets a finite bin
-        a.hist(e, bins=60, range=(lo - pad, hi + pad))
+        counts, edges = np.histogram(e, bins=60, range=(lo - pad, hi + pad))
+        a.stairs(counts, edges, fill=True)
         for sgn in (-1, 1):
             a.axvline(sgn * lim, color="r", ls="--", lw=0.8)
         a.set_xlabel(f"{k} error [deg]")
         a.set_title(f"rms {np.sqrt(np.mean(e**2)):.3f}, max {np.abs(e).max():.3f}")
-    fig.tight_layout()
-    paths.append(out_dir / "errors_hist.png")
-    fig.savefig(paths[-1], dpi=100)
+    fig.subplots_adjust(left=0.06, right=0.98, bottom=0.16, top=0.9, wspace=0.3)
+    fig.savefig(paths[1], dpi=100)
 
     fig = _figure((10, 8))
     axes = fig.subplots(3, 1, sharex=True)
     eul_e = np.degrees(quat_to_euler_zyx(res.q_est))[:, ::-1]
     eul_r = np.degrees(quat_to_euler_zyx(res.q_ref))[:, ::-1]
     for i, (a, k) in enumerate(zip(axes, names, strict=True)):
-        a.plot(t[sl], eul_r[sl, i], lw=1.0, label=res.reference)
-        a.plot(t[sl], eul_e[sl, i], lw=0.8, label=res.estimate)
+        a.plot(*envelope(t, eul_r[:, i]), lw=1.0, label=res.reference)
+        a.plot(*envelope(t, eul_e[:, i]), lw=0.8, label=res.estimate)
         a.set_ylabel(f"{k} [deg]")
         a.grid(True, alpha=0.3)
     axes[0].legend(loc="upper right", fontsize=8)
     axes[-1].set_xlabel("time [s]")
     fig.suptitle(f"{res.run_name}: attitude over time")
-    fig.tight_layout()
-    paths.append(out_dir / "attitude_time.png")
-    fig.savefig(paths[-1], dpi=100)
+    _layout(fig)
+    fig.savefig(paths[2], dpi=100)
     return paths
 
 

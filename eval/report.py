@@ -12,6 +12,8 @@ import base64
 import html
 import json
 import shutil
+import warnings
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -177,7 +179,7 @@ def write_outputs(res: ScoreResult, out_dir: Path, extra_md: list[str] | None = 
     copied beside it first, so the report can refer to them.
     """
     from ahrsref.eval.evo import write_evo_zip
-    from ahrsref.eval.plots import score_plots
+    from ahrsref.eval.plots import SCORE_PLOT_NAMES, score_plots
     from ahrsref.eval.recording import write_recording
 
     with staged_files(out_dir) as tmp:
@@ -186,14 +188,63 @@ def write_outputs(res: ScoreResult, out_dir: Path, extra_md: list[str] | None = 
             shutil.copyfile(src, tmp / name)
         (tmp / "metrics.json").write_text(json.dumps(res.metrics_json(), indent=2) + "\n", encoding="utf-8")
         (tmp / "details.json").write_text(json.dumps(res.details_json(), indent=2) + "\n", encoding="utf-8")
-        plots = score_plots(res, tmp)
-        write_recording(res, tmp / "recording.rrd")
-        write_evo_zip(res, tmp / f"{res.estimate}_vs_{res.reference}.zip")
+        plots = [tmp / name for name in SCORE_PLOT_NAMES]
+        wait_for_plots = _beside(score_plots, res, tmp)  # drawn on the other core meanwhile
+        try:
+            write_recording(res, tmp / "recording.rrd")
+            write_evo_zip(res, tmp / f"{res.estimate}_vs_{res.reference}.zip")
+        finally:
+            wait_for_plots()
         md = _markdown(res, plots, extra_md or [])
         (tmp / "report.md").write_text(md, encoding="utf-8")
         (tmp / "report.html").write_text(_html(md, [tmp, out_dir]), encoding="utf-8")
         written = [out_dir / f.relative_to(tmp) for f in sorted(tmp.rglob("*")) if f.is_file()]
     return written
+
+
+def _beside(fn: Callable[..., Any], *args: Any) -> Callable[[], None]:
+    """Start ``fn(*args)`` in a forked process (nothing is pickled: the child has the
+    parent's memory) and return the function that waits for it. Its warnings are
+    warned again here and its exception raised here; a child that dies is a
+    RuntimeError. Where fork does not exist: run now, in this process."""
+    import multiprocessing
+
+    if "fork" not in multiprocessing.get_all_start_methods():
+        fn(*args)
+        return lambda: None
+    ctx = multiprocessing.get_context("fork")
+    recv, send = ctx.Pipe(duplex=False)
+
+    def child() -> None:
+        try:
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                fn(*args)
+            send.send((None, [(str(w.message), w.category) for w in caught]))
+        except BaseException as exc:  # every failure goes back to the parent
+            try:
+                send.send((exc, []))
+            except Exception:  # an exception that does not pickle
+                send.send((RuntimeError(f"{type(exc).__name__}: {exc}"), []))
+
+    proc = ctx.Process(target=child, daemon=True)
+    proc.start()
+    send.close()
+
+    def wait() -> None:
+        try:
+            exc, caught = recv.recv()
+        except EOFError:
+            exc, caught = RuntimeError(f"the process drawing the plots died (exit code {proc.exitcode})"), []
+        finally:
+            recv.close()
+            proc.join()
+        for message, category in caught:
+            warnings.warn(message, category, stacklevel=3)
+        if exc is not None:
+            raise exc
+
+    return wait
 
 
 def write_summary(results: list[ScoreResult], out_dir: Path) -> list[Path]:

@@ -234,9 +234,14 @@ def score_tracks(run: Run, estimate: Track, reference: Track, align: set[str] | 
     t_r, q_r = reference.t_s, reference.q_nb_wxyz
     scored = _scored_mask(run, t_e)
     fit = ok_e & scored  # the alignment is fitted where the score is taken
-    alignment = al.align(t_e[fit], q_e[fit], t_r[ok_r], q_r[ok_r], what) if what else al.Alignment()
-    q_ref, sigma = _reference_at(alignment, t_e, reference, ok_r)
-    err = errors_deg(q_e, q_ref)
+
+    def aligned() -> tuple[al.Alignment, np.ndarray, np.ndarray | None, dict[str, np.ndarray]]:
+        alignment = al.align(t_e[fit], q_e[fit], t_r[ok_r], q_r[ok_r], what) if what else al.Alignment()
+        q_ref, sigma = _reference_at(alignment, t_e, reference, ok_r)
+        return alignment, q_ref, sigma, errors_deg(q_e, q_ref)
+
+    # the IMU rest detector (for the segments) does not depend on the alignment: side by side
+    (alignment, q_ref, sigma, err), rest = al.in_threads(aligned, lambda: _imu_rest(run, t_e))
     valid = ok_e & np.isfinite(q_ref).all(axis=1)
     mask = valid & scored
     if mask.sum() == 0:
@@ -250,7 +255,7 @@ def score_tracks(run: Run, estimate: Track, reference: Track, align: set[str] | 
                       errors_deg=err, mask=mask, alignment=alignment, stats=all_stats(err, mask),
                       roll_pitch_limit_deg=float(roll_pitch_limit_deg), heading_limit_deg=float(heading_limit_deg),
                       q_est=q_e, q_ref=q_ref, ref_sigma_deg=sigma)
-    seg = segments(t_e, q_ref, _imu_rest(run, t_e))
+    seg = segments(t_e, q_ref, rest)
     res.segments = {name: {"samples": int((m & mask).sum()), "errors_deg": all_stats(err, m & mask)}
                     for name, m in seg.items()}
     _paper_sections(res, seg["rest"])
