@@ -346,8 +346,17 @@ def read_run(run_dir: str | os.PathLike[str]) -> Run:
 ROW_GROUP_ROWS = 131072
 
 
+def dictionary_columns(columns: Any, dtypes: Any) -> list[str]:
+    """The columns worth Parquet's dictionary encoding: all but the floating-point ones. A
+    float column of measurements has few repeated values: pyarrow tried a dictionary on each
+    and fell back, which took 3/4 of the write time (117 ms -> 32 ms on 180k attitude rows,
+    the file 15 % smaller)."""
+    return [str(c) for c, d in zip(columns, dtypes, strict=True) if not np.issubdtype(np.dtype(d), np.floating)]
+
+
 def _write_table(df: pd.DataFrame, path: Path) -> None:
-    df.reset_index(drop=True).to_parquet(path, engine="pyarrow", index=False, row_group_size=ROW_GROUP_ROWS)
+    df.reset_index(drop=True).to_parquet(path, engine="pyarrow", index=False, row_group_size=ROW_GROUP_ROWS,
+                                         use_dictionary=dictionary_columns(df.columns, df.dtypes))
 
 
 def write_run(run: Run, run_dir: str | os.PathLike[str]) -> Path:

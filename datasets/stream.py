@@ -32,7 +32,16 @@ import pandas as pd
 
 from ahrsref.atomic import atomic_file
 from ahrsref.datasets import validate as v
-from ahrsref.datasets.run import Run, check_name, imu_table, margin_rows, parquet_error, read_aiding, read_meta
+from ahrsref.datasets.run import (
+    Run,
+    check_name,
+    dictionary_columns,
+    imu_table,
+    margin_rows,
+    parquet_error,
+    read_aiding,
+    read_meta,
+)
 from ahrsref.errors import InputError
 
 #: Rows decoded at a time while scanning or reading a window.
@@ -243,7 +252,8 @@ class _PieceWriter:
                              f"{t[0]:.6f} s; expected strictly increasing)")
         table = pa.Table.from_pandas(df.reset_index(drop=True), preserve_index=False)
         if self.writer is None:
-            self.writer = pq.ParquetWriter(self.path, table.schema)
+            self.writer = pq.ParquetWriter(self.path, table.schema,
+                                           use_dictionary=dictionary_columns(df.columns, df.dtypes))
         self.writer.write_table(table)
         self.rows += len(df)
         self.finite = self.finite or bool(np.isfinite(df[list(v.QUAT_COLUMNS)].to_numpy()).all(axis=1).any())

@@ -66,9 +66,10 @@ from ahrsref.smoother.result import SmootherResult, interp_columns, rpy_sigma
 from ahrsref.smoother.rounds import REFITS, Corrections, Solution, schedule, specific_force
 from ahrsref.smoother.setup import PartSetup, prepare_part
 from ahrsref.smoother.solve import (
+    chain_ordering,
     gauss_newton,
+    keyframe_covariances,
     lm_params,
-    marginal_blocks,
     marginal_sigmas,
     marginals,
     optimize_lm,
@@ -154,7 +155,7 @@ def solve_rounds(setup: PartSetup, params: SmootherParams) -> Solved:
     it reached the LM-then-GN solution in half the time (BROAD mean total 2.04 vs
     2.03 deg with states forced on; simulated runs identical)."""
     s = setup.streams
-    kernels, lm = gf.Kernels.of(params), lm_params(params.max_iterations, params.relative_error_tol)
+    kernels, lm = gf.Kernels.of(params), None
     corr = Corrections.start(s, params)
     actions = [a for a in schedule(params) if a != "hard_iron" or not setup.relative_heading]
     values: Any = None
@@ -170,6 +171,9 @@ def solve_rounds(setup: PartSetup, params: SmootherParams) -> Solved:
             values = attitude_values(r_init, setup.bias0_rad_s, setup.n_nodes)
             initial_error = float(rg.graph.error(values))
         if rg.joint is None:
+            if lm is None:  # every round's graph has the same keys
+                lm = lm_params(params.max_iterations, params.relative_error_tol,
+                               chain_ordering(rg.graph.keys(), setup.node))
             values, its = optimize_lm(rg.graph, values, lm, _where(setup))
             iterations += its
         final_error = float(rg.graph.error(values))
@@ -180,7 +184,8 @@ def solve_rounds(setup: PartSetup, params: SmootherParams) -> Solved:
     if rg.joint is not None and rg.field0 is not None:
         values.insert(HARD_IRON, np.zeros(3))
         values.insert(FIELD, rg.field0.copy())
-        values, its = gauss_newton(rg.joint, values, params.max_iterations, params.relative_error_tol)
+        values, its = gauss_newton(rg.joint, values, params.max_iterations, params.relative_error_tol,
+                                   node=setup.node)
         iterations += its
         graph = rg.joint
         final_error = float(graph.error(values))
@@ -218,7 +223,8 @@ def attitude_result(setup: PartSetup, solved: Solved, params: SmootherParams, wi
         bh, bd = values.atVector(FIELD)
         decl = s.magnetic.declination_rad
         field_n = np.array([bh * math.cos(decl), bh * math.sin(decl), bd])
-    cov = marginal_blocks(marg, [X(k) for k in range(kf.size)], 0, 3, "smooth: sigma")
+    cov = keyframe_covariances(marg, [X(k) for k in range(kf.size)], 0, 3, "smooth: sigma",
+                               params.sigma_keyframe_stride)
     if widen and params.evidence_window_s > 0 and not setup.relative_heading:
         cov = cov * variance_factor(solved.graph, values, solved.final_error)
     bias_sig_kf = marginal_sigmas(marg, [B(i) for i in range(setup.n_nodes)], 0, 3)[setup.node]

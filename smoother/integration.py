@@ -108,21 +108,21 @@ def preintegrate_rotation(omega: np.ndarray, dt: np.ndarray, kf: np.ndarray,
     starting from I, 0, 0. Returns (K - 1,) the interval lengths [s] and (K - 1, 3, 3) each of
     dR, D = d(dR)/d(bias) and P, the covariance for a unit gyro density: GTSAM's is the density
     squared times P (its noise term is isotropic). The loop runs over the position inside an
-    interval, vectorised over intervals.
+    interval, vectorised over intervals. P is not propagated: E_j^T (c I) E_j = c I for a
+    rotation E_j, so P is the interval's length times I (what GTSAM's recursion gives, to rounding).
     """
     starts, lengths = kf[:-1], np.diff(kf)
     m_int = starts.size
     exp, jr = so3_exp_and_right_jacobian((omega - bias) * dt[:, None])
     d_r = np.tile(np.eye(3), (m_int, 1, 1))
     d_b = np.zeros((m_int, 3, 3))
-    cov = np.zeros((m_int, 3, 3))
     total = np.zeros(m_int)
     for m in range(int(lengths.max()) if m_int else 0):
         live = np.flatnonzero(lengths > m)
         j = starts[live] + m
-        e_t = np.swapaxes(exp[j], 1, 2)
-        d_r[live] = d_r[live] @ exp[j]
-        d_b[live] = e_t @ d_b[live] - jr[j] * dt[j, None, None]
-        cov[live] = e_t @ cov[live] @ exp[j] + dt[j, None, None] * np.eye(3)
+        e_j = exp[j]
+        d_r[live] = d_r[live] @ e_j
+        d_b[live] = np.swapaxes(e_j, 1, 2) @ d_b[live] - jr[j] * dt[j, None, None]
         total[live] += dt[j]
+    cov = total[:, None, None] * np.eye(3)
     return total, d_r, d_b, cov

@@ -109,9 +109,10 @@ from ahrsref.smoother.result import SmootherResult, SmootherSummary, interp_colu
 from ahrsref.smoother.setup import bias_nodes
 from ahrsref.smoother.solve import (
     NAV_DIMS,
+    chain_ordering,
     gauss_newton,
+    keyframe_covariances,
     lm_params,
-    marginal_blocks,
     marginal_sigmas,
     marginals,
     optimize_lm,
@@ -414,7 +415,7 @@ def solve_nav(inp: NavInputs, params: SmootherParams) -> tuple[Any, Any, int, fl
     heading_index: list[tuple[int, float]] = []
     base, p0 = nav_graph(inp, params, heading_index=heading_index)
     values = nav_values(inp, p0)
-    lm = lm_params(params.max_iterations, params.nav_relative_error_tol)
+    lm = lm_params(params.max_iterations, params.nav_relative_error_tol, chain_ordering(base.keys(), inp.node))
     t = inp.streams.t_s
     where = f"{inp.streams.name}: {t[0]:.2f}-{t[-1]:.2f} s (navigation model)"
     keys = _speed_keys(inp, params)
@@ -432,7 +433,7 @@ def solve_nav(inp: NavInputs, params: SmootherParams) -> tuple[Any, Any, int, fl
         if inp.dvl is None:
             return optimize_lm(g, v, lm, where)
         # Python DVL factors: GTSAM's optimisers would copy the Values for each callback (GTSAM_NOTES pitfall 5)
-        return gauss_newton(g, v, params.max_iterations, params.nav_relative_error_tol, NAV_DIMS)
+        return gauss_newton(g, v, params.max_iterations, params.nav_relative_error_tol, NAV_DIMS, inp.node)
 
     iterations, free_r = 0, None
     if inp.r0_kf is not None:
@@ -493,7 +494,8 @@ def solve_nav_part(run: Run, params: SmootherParams, calibration: Calibration, b
         weak(graph)
     # the second regulariser: positions at a tenth of nav_weak_position_m (`RobustMarginals`)
     marg = marginals(graph, values, [weak, _nav_weak_priors(values, n_kf, inp.n_nodes, params, 0.1)], s.name)
-    cov = marginal_blocks(marg, [X(k) for k in range(n_kf)], 0, 3, "smooth: nav sigma")  # Pose3: rotation first
+    cov = keyframe_covariances(marg, [X(k) for k in range(n_kf)], 0, 3, "smooth: nav sigma",  # Pose3: rotation first
+                               params.sigma_keyframe_stride)
     sig_kf = rpy_sigma(q_kf, cov)
     if params.evidence_window_s > 0 and first.heading_reference != HEADING_RELATIVE:
         scaled = rpy_sigma(q_kf, cov * variance_factor(graph, values, final_error))

@@ -292,6 +292,12 @@ class SmootherParams:
     nav_relative_error_tol: float = param(
         1e-5, unit="-", lo=1e-12, hi=1.0,
         doc="LM stopping tolerance of the navigation solve (it converges in 3-5 iterations)")
+    sigma_keyframe_stride: int = param(
+        2, unit="keyframes", lo=1, hi=10,
+        doc="the marginal covariance is asked of GTSAM at every this-many-th keyframe (and the last) and "
+            "interpolated linearly between: half the queries, which were a fifth of the solve; on a "
+            "simulated 31-min window the sigma moved by at most 0.2 % (roll, pitch) and 0.007 % (yaw) "
+            "at 2; 1: every keyframe")
     max_iterations: int = param(
         100, unit="iterations", lo=1, hi=10000,
         doc="Levenberg-Marquardt iteration limit")

@@ -7,6 +7,7 @@ span of the part (no GTSAM traceback reaches a user).
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Callable
 from typing import Any
@@ -21,11 +22,65 @@ class SolverError(AhrsrefError):
     """GTSAM could not solve a part of a run (the message names the run and its time span)."""
 
 
-def lm_params(max_iterations: int, relative_error_tol: float) -> Any:
-    """``LevenbergMarquardtParams`` with METIS ordering (COLAMD overflows the stack
-    near 120k variables: GTSAM_NOTES pitfall 6)."""
+def chain_ordering(keys: Any, node: np.ndarray, leaf: int = 16) -> Any:
+    """Nested-dissection elimination ordering of a smoother's time chain.
+
+    ``keys``: the graph's keys (a ``KeySet`` or iterable); ``node`` (K,): the bias
+    state of each keyframe. Each keyframe k is a position holding X(k) (and V(k));
+    a bias state B(j) sits at the last keyframe of its span, where its walk factor
+    and the next span's first gyro/IMU factor meet; every other key (the hard iron,
+    the field: they touch the whole window) is eliminated last. The positions are
+    bisected recursively at the bias border nearest the middle: each half is
+    eliminated before the separator that splits them, so cliques stay small, the
+    Bayes tree is about log2(K / ``leaf``) levels deep (COLAMD's tree of a long
+    chain is as deep as the chain and overflows the stack near 120k variables:
+    GTSAM_NOTES pitfall 6), and it costs ~20 ms where METIS took 0.12 s on a
+    31-min window (LM on that window: 0.86 -> 0.68 s, the same solution to 1e-11).
+    """
+    k = np.fromiter(iter(keys), dtype=np.uint64)
+    kind = (k >> np.uint64(56)).astype(np.uint8)
+    index = (k & np.uint64((1 << 56) - 1)).astype(np.int64)
+    n_kf = node.size
+    border = np.r_[np.flatnonzero(np.diff(node)), n_kf - 1]  # last keyframe of each bias span
+    pos = np.full(k.size, -1, dtype=np.int64)
+    chain = (kind == ord("x")) | (kind == ord("v"))
+    pos[chain] = index[chain]
+    bias = kind == ord("b")
+    pos[bias] = border[np.clip(index[bias], 0, border.size - 1)]
+    pos[(pos < 0) | (pos >= n_kf)] = -1
+    rank = np.empty(n_kf, dtype=np.int64)
+    order: list[int] = []
+    borders = border.tolist()
+
+    def split(lo: int, hi: int) -> None:
+        if hi - lo <= leaf:
+            order.extend(range(lo, hi))
+            return
+        mid = (lo + hi) // 2
+        j = bisect.bisect_left(borders, mid)
+        near = [borders[i] for i in (j - 1, j) if 0 <= i < len(borders) and lo < borders[i] < hi - 1]
+        s = min(near, key=lambda b: abs(b - mid)) if near else mid
+        split(lo, s)
+        split(s + 1, hi)
+        order.append(s)
+
+    split(0, n_kf)
+    rank[np.asarray(order, dtype=np.int64)] = np.arange(n_kf)
+    key_rank = np.where(pos >= 0, rank[np.maximum(pos, 0)], n_kf)  # the rest last
+    out = gtsam.Ordering()
+    for i in np.lexsort((kind, key_rank)):
+        out.push_back(int(k[i]))
+    return out
+
+
+def lm_params(max_iterations: int, relative_error_tol: float, ordering: Any = None) -> Any:
+    """``LevenbergMarquardtParams``: the given elimination ``ordering`` (`chain_ordering`),
+    else METIS (COLAMD overflows the stack near 120k variables: GTSAM_NOTES pitfall 6)."""
     lm = gtsam.LevenbergMarquardtParams()
-    lm.setOrderingType("METIS")
+    if ordering is not None:
+        lm.setOrdering(ordering)
+    else:
+        lm.setOrderingType("METIS")
     lm.setMaxIterations(max_iterations)
     lm.setRelativeErrorTol(relative_error_tol)
     return lm
@@ -55,15 +110,17 @@ def _damp(lin: Any, values: Any, dims: dict[str, int]) -> None:
 
 
 def gauss_newton(graph: Any, values: Any, max_iterations: int, relative_error_tol: float,
-                 dims: dict[str, int] | None = None) -> tuple[Any, int]:
-    """Minimise ``graph`` from ``values`` by Gauss-Newton (METIS ordering), halving
+                 dims: dict[str, int] | None = None, node: np.ndarray | None = None) -> tuple[Any, int]:
+    """Minimise ``graph`` from ``values`` by Gauss-Newton (`chain_ordering` with the
+    keyframes' bias ``node``, else METIS ordering), halving
     a step that raises the error; stop when an iteration lowers it by less than
     ``relative_error_tol`` of itself. Returns (values, iterations).
 
     Python ``CustomFactor`` callbacks cost far less here than inside GTSAM's
     optimisers, which copy the Values for each call (GTSAM_NOTES pitfall 5).
     """
-    ordering = gtsam.Ordering.MetisNonlinearFactorGraph(graph)
+    ordering = (gtsam.Ordering.MetisNonlinearFactorGraph(graph) if node is None
+                else chain_ordering(graph.keys(), node))
     err = float(graph.error(values))
     its = 0
     while its < max_iterations:
@@ -171,7 +228,7 @@ def variance_factor(graph: Any, values: Any, error: float) -> float:
     errors are `ahrsref.smoother.uncertainty`'s evidence terms, added after). Not applied to a
     relative heading: no measurement's residual sees its gyro-integrated error (the
     relative sigma was 91 % instead of 100 % within 3 sigma on a mis-scaled tumble)."""
-    m = sum(graph.at(i).dim() for i in range(graph.size()) if graph.at(i) is not None)
+    m = sum(f.dim() for f in map(graph.at, range(graph.size())) if f is not None)
     n = values.dim()
     if m <= n or not math.isfinite(error):
         return 1.0
@@ -202,6 +259,21 @@ def marginal_blocks(marg: Any, keys: list[int], lo: int, hi: int, desc: str) -> 
     out = np.empty((len(keys), hi - lo, hi - lo))
     for i, key in enumerate(progress(keys, desc, total=len(keys), unit="kf")):
         out[i] = _covariance(marg, key)[lo:hi, lo:hi]
+    return out
+
+
+def keyframe_covariances(marg: Any, keys: list[int], lo: int, hi: int, desc: str, stride: int = 1) -> np.ndarray:
+    """`marginal_blocks` of the keyframe states ``keys`` (in time order), asked at every
+    ``stride``-th one and the last, and linearly interpolated (by keyframe) between: a convex
+    combination of covariances is one."""
+    n = len(keys)
+    if stride <= 1 or n <= 2:
+        return marginal_blocks(marg, keys, lo, hi, desc)
+    at = np.unique(np.r_[np.arange(0, n, stride), n - 1])
+    asked = marginal_blocks(marg, [keys[i] for i in at.tolist()], lo, hi, desc)
+    j = np.clip(np.searchsorted(at, np.arange(n), side="right") - 1, 0, at.size - 2)
+    w = ((np.arange(n) - at[j]) / (at[j + 1] - at[j]))[:, None, None]
+    out: np.ndarray = (1.0 - w) * asked[j] + w * asked[j + 1]
     return out
 
 
