@@ -351,7 +351,7 @@ def dictionary_columns(columns: Any, dtypes: Any) -> list[str]:
     float column of measurements has few repeated values: pyarrow tried a dictionary on each
     and fell back, which took 3/4 of the write time (117 ms -> 32 ms on 180k attitude rows,
     the file 15 % smaller)."""
-    return [str(c) for c, d in zip(columns, dtypes, strict=True) if not np.issubdtype(np.dtype(d), np.floating)]
+    return [str(c) for c, d in zip(columns, dtypes, strict=True) if not pd.api.types.is_float_dtype(d)]
 
 
 def _write_table(df: pd.DataFrame, path: Path) -> None:

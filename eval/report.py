@@ -216,16 +216,18 @@ def _beside(fn: Callable[..., Any], *args: Any) -> Callable[[], None]:
     recv, send = ctx.Pipe(duplex=False)
 
     def child() -> None:
-        try:
-            with warnings.catch_warnings(record=True) as caught:
-                warnings.simplefilter("always")
-                fn(*args)
-            send.send((None, [(str(w.message), w.category) for w in caught]))
-        except BaseException as exc:  # every failure goes back to the parent
+        error: BaseException | None = None
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
             try:
-                send.send((exc, []))
-            except Exception:  # an exception that does not pickle
-                send.send((RuntimeError(f"{type(exc).__name__}: {exc}"), []))
+                fn(*args)
+            except BaseException as exc:  # every failure goes back to the parent
+                error = exc
+        said = [(str(w.message), w.category) for w in caught]
+        try:
+            send.send((error, said))
+        except Exception:  # an exception that does not pickle
+            send.send((RuntimeError(f"{type(error).__name__}: {error}"), said))
 
     proc = ctx.Process(target=child, daemon=True)
     proc.start()

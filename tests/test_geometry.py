@@ -153,3 +153,29 @@ def test_running_product_equals_repeated_multiplication():
     for i in range(50):
         ref = quat_multiply(ref, steps[i])
         np.testing.assert_allclose(out[i + 1], ref, atol=1e-12)
+
+
+def test_slerp_small_angles_and_sign():
+    """The sinc form of slerp at tiny and zero angles, and the short way round for -q1."""
+    from ahrsref.geometry import quat_from_rotvec, quat_multiply, quat_slerp, quat_to_rotvec
+
+    rng = np.random.default_rng(8)
+    q0 = quat_from_rotvec(rng.normal(size=(20, 3)))
+    for angle in (0.0, 1e-12, 1e-6, 0.3, 3.0):
+        axis = rng.normal(size=(20, 3))
+        axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+        q1 = quat_multiply(q0, quat_from_rotvec(axis * angle))
+        for q1s in (q1, -q1):  # the same rotation either sign
+            mid = quat_slerp(q0, q1s, 0.25)
+            step = quat_to_rotvec(quat_multiply(np.concatenate([q0[:, :1], -q0[:, 1:]], axis=1), mid))
+            np.testing.assert_allclose(step, axis * angle * 0.25, atol=1e-12)
+
+
+def test_dictionary_columns_leave_out_floats():
+    import pandas as pd
+
+    from ahrsref.datasets.run import dictionary_columns
+
+    df = pd.DataFrame({"t": [0.0, 1.0], "flag": [True, False], "n": [1, 2], "name": ["a", "b"],
+                       "x": np.array([1.0, 2.0], dtype=np.float32)})
+    assert dictionary_columns(df.columns, df.dtypes) == ["flag", "n", "name"]

@@ -52,3 +52,22 @@ def test_alignment_recovers_known_offsets(sim, table, profile: str, duration: fl
     for k in ("roll", "pitch", "heading", "total"):
         for s in ("rms", "max_abs", "mean"):
             assert abs(res.stats[k][s] - ref_stats[k][s]) < 0.05, (k, s, res.stats[k][s], ref_stats[k][s])
+
+
+def test_lagged_dots_equal_the_direct_sums():
+    """The FFT correlation of the time-offset search against the sum it replaces."""
+    rng = np.random.default_rng(11)
+    a, b = rng.normal(size=997), rng.normal(size=997 + 60)
+    direct = [float(np.dot(a, b[k:k + a.size])) for k in range(61)]
+    np.testing.assert_allclose(al._lagged_dots(a, b, 60), direct, rtol=0, atol=1e-9)
+
+
+def test_in_threads_returns_in_order_and_raises():
+    assert al.in_threads(lambda: 1, lambda: 2, lambda: 3) == [1, 2, 3]
+    assert al.in_threads(lambda: 5) == [5]
+
+    def boom() -> None:
+        raise ValueError("from a thread")
+
+    with pytest.raises(ValueError, match="from a thread"):
+        al.in_threads(lambda: 1, boom)

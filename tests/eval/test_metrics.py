@@ -28,3 +28,12 @@ def test_heading_wrap(level_run, table):
     run.attitude = {"ref": table(t, q_ref), "est": table(t, q_est)}
     s = score(run, "est", "ref").stats
     assert abs(s["heading"]["mean"] - 1.0) < 1e-9 and abs(s["total"]["mean"] - 1.0) < 1e-9
+
+
+def test_moving_mean_equals_convolution():
+    from ahrsref.eval.metrics import _moving_mean
+
+    rng = np.random.default_rng(2)
+    for n, k in ((1000, 100), (50, 50), (7, 3), (10, 1), (101, 4)):
+        x = rng.normal(size=n)
+        np.testing.assert_allclose(_moving_mean(x, k), np.convolve(x, np.ones(k) / k, mode="same"), atol=1e-12)
