@@ -70,6 +70,7 @@ from ahrsref.smoother.solve import (
     gauss_newton,
     keyframe_covariances,
     lm_params,
+    marginal_blocks,
     marginal_sigmas,
     marginals,
     optimize_lm,
@@ -207,14 +208,18 @@ def _weak_priors(values: Any, setup: PartSetup) -> Any:
     return add
 
 
-def attitude_result(setup: PartSetup, solved: Solved, params: SmootherParams, widen: bool = True) -> SmootherResult:
+def attitude_result(setup: PartSetup, solved: Solved, params: SmootherParams, widen: bool = True,
+                    sigma: bool = True) -> SmootherResult:
     """Marginals, per-sample attitude and sigma, the magnetometer states; ``widen``: the sigma
-    widened by the run's evidence (`ahrsref.smoother.uncertainty`; off for the nav model's first stage,
-    whose sigma it replaces)."""
+    widened by the run's evidence (`ahrsref.smoother.uncertainty`); ``sigma=False`` (the nav
+    model's first stage, whose sigma the navigation graph's replaces): only the marginals it
+    reads, the hard iron's and the first keyframe's (a relative heading's gauge), the other
+    sigmas NaN; with neither, no marginals at all (0.4 s of a 15-min window)."""
     s, values, kf = setup.streams, solved.values, setup.kf
     q_kf = matrix_to_quat(np.stack([values.atRot3(X(k)).matrix() for k in range(kf.size)]))
     bias_kf = np.stack([values.atVector(B(i)) for i in range(setup.n_nodes)])[setup.node]
-    marg = marginals(solved.graph, values, _weak_priors(values, setup), _where(setup))
+    marg = (marginals(solved.graph, values, _weak_priors(values, setup), _where(setup))
+            if sigma or setup.mag_states or setup.relative_heading else None)
     hard_iron, field_n = solved.corrections.hard_iron_ut, solved.corrections.field_n_ut
     hard_iron_sigma = np.full(3, np.nan)
     if setup.mag_states:
@@ -223,11 +228,16 @@ def attitude_result(setup: PartSetup, solved: Solved, params: SmootherParams, wi
         bh, bd = values.atVector(FIELD)
         decl = s.magnetic.declination_rad
         field_n = np.array([bh * math.cos(decl), bh * math.sin(decl), bd])
-    cov = keyframe_covariances(marg, [X(k) for k in range(kf.size)], 0, 3, "smooth: sigma",
-                               params.sigma_keyframe_stride)
+    cov = np.full((kf.size, 3, 3), np.nan)
+    bias_sig_kf = np.full((kf.size, 3), np.nan)
+    if sigma:
+        cov = keyframe_covariances(marg, [X(k) for k in range(kf.size)], 0, 3, "smooth: sigma",
+                                   params.sigma_keyframe_stride)
+        bias_sig_kf = marginal_sigmas(marg, [B(i) for i in range(setup.n_nodes)], 0, 3)[setup.node]
+    elif setup.relative_heading:
+        cov[0] = marginal_blocks(marg, [X(0)], 0, 3, "smooth: sigma")[0]
     if widen and params.evidence_window_s > 0 and not setup.relative_heading:
         cov = cov * variance_factor(solved.graph, values, solved.final_error)
-    bias_sig_kf = marginal_sigmas(marg, [B(i) for i in range(setup.n_nodes)], 0, 3)[setup.node]
     corr = solved.corrections
     result = SmootherResult(
         t_s=s.t_s, q_nb_wxyz=dense_attitude(q_kf, solved.omega, s.dt_s, kf, s.t_s, bias_kf),

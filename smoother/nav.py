@@ -469,7 +469,7 @@ def nav_inputs(run: Run, params: SmootherParams, calibration: Calibration, bias_
     """(the part's set-up, the navigation model's inputs): the attitude model solved on ``run``,
     the aiding at its keyframes, the initial rotations (`aided_rotations` where there is aiding)."""
     setup = part_setup(run, params, calibration, bias_start, heading_start)
-    first = attitude_result(setup, solve_rounds(setup, params), params, widen=False)
+    first = attitude_result(setup, solve_rounds(setup, params), params, widen=False, sigma=False)
     inp = _inputs(run, setup.streams, first, params, setup.bias0_sigma_rad_s if setup.relative_heading else None)
     if first.heading_reference == HEADING_RELATIVE:
         # no magnetometer: the aided graph's marginals were numerically indeterminate (fms 60 s,
@@ -492,8 +492,12 @@ def solve_nav_part(run: Run, params: SmootherParams, calibration: Calibration, b
         # without a heading the last bias states' marginals were indeterminate (fms 60 s): weak priors at once
         graph = gtsam.NonlinearFactorGraph(graph)
         weak(graph)
-    # the second regulariser: positions at a tenth of nav_weak_position_m (`RobustMarginals`)
-    marg = marginals(graph, values, [weak, _nav_weak_priors(values, n_kf, inp.n_nodes, params, 0.1)], s.name)
+    # the second regulariser: positions at a tenth of nav_weak_position_m (`RobustMarginals`). Without
+    # position fixes the horizontal position is free and the plain graph's marginals were indeterminate
+    # on most windows (fms: 7 of 9): the weak priors from the start (they moved the rotation sigma by
+    # at most 0.1 % where both existed), which saves the failed factorisation (0.2-0.4 s on 15 min)
+    marg = marginals(graph, values, [weak, _nav_weak_priors(values, n_kf, inp.n_nodes, params, 0.1)], s.name,
+                     regularised=inp.fixes is None)
     cov = keyframe_covariances(marg, [X(k) for k in range(n_kf)], 0, 3, "smooth: nav sigma",  # Pose3: rotation first
                                params.sigma_keyframe_stride)
     sig_kf = rpy_sigma(q_kf, cov)

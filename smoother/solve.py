@@ -167,9 +167,13 @@ class RobustMarginals:
     which passes through another clique; then the next regulariser is tried.
     """
 
-    def __init__(self, graph: Any, values: Any, regularisers: list[Callable[[Any], None]], where: str) -> None:
+    def __init__(self, graph: Any, values: Any, regularisers: list[Callable[[Any], None]], where: str,
+                 regularised: bool = False) -> None:
         self.graph, self.values, self.where = graph, values, where
         self.pending = list(regularisers)
+        if regularised:  # the caller knows the plain graph is (nearly always) indeterminate: skip that try
+            self._regularise()
+            return
         try:
             self.marg = gtsam.Marginals(graph, values)
         except RuntimeError:
@@ -211,9 +215,11 @@ class RobustMarginals:
 
 
 def marginals(graph: Any, values: Any, weak_priors: Callable[[Any], None] | list[Callable[[Any], None]],
-              where: str = "smoother") -> Any:
-    """`RobustMarginals` of ``graph`` at ``values`` (one regulariser, or a list tried in order)."""
-    return RobustMarginals(graph, values, weak_priors if isinstance(weak_priors, list) else [weak_priors], where)
+              where: str = "smoother", regularised: bool = False) -> Any:
+    """`RobustMarginals` of ``graph`` at ``values`` (one regulariser, or a list tried in order;
+    ``regularised``: the first of them from the start)."""
+    return RobustMarginals(graph, values, weak_priors if isinstance(weak_priors, list) else [weak_priors], where,
+                           regularised)
 
 
 def variance_factor(graph: Any, values: Any, error: float) -> float:
