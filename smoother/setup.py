@@ -33,6 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ahrsref.calibration.model import Calibration
 from ahrsref.calibration.streams import SensorStreams
 from ahrsref.errors import InputError
 from ahrsref.smoother.heading import HeadingStart, bias_prior_sigma
@@ -54,8 +55,8 @@ class PartSetup:
         mag_states: hard iron and field as graph states; hard_iron_prior_ut: their prior's sigma [uT].
         dip_measured_deg: the field's dip below the accelerometer's horizontal [deg] (NaN: no field).
         heading_start: the relative heading handed over from the previous window (None: none).
-        soft_iron_known: the field's soft iron is calibrated (a calibration soft_iron, or meta
-            ``magnetometer_calibrated``); otherwise the sigma carries ``uncalibrated_soft_iron``.
+        soft_iron_known: the field's soft iron is calibrated (`soft_iron_known`); otherwise the
+            sigma carries ``uncalibrated_soft_iron``.
         bias0_sigma_rad_s: sigma of the first bias state's prior (``bias_prior_rad_s``; with a relative
             heading `ahrsref.smoother.heading.bias_prior_sigma`).
     """
@@ -188,6 +189,16 @@ def use_mag_states(params: SmootherParams, streams: SensorStreams, meta_calibrat
     return not streams.calibration.mag_calibrated and not meta_calibrated
 
 
+def soft_iron_known(calibration: Calibration, meta_calibrated: bool) -> bool:
+    """A calibration soft iron from a fit whose coverage is not poor, or meta ``magnetometer_calibrated``.
+
+    A poor-coverage fit (the plane fallback of a run that stays near level) sees only the in-plane
+    shape of the soft iron, with det 1: on simulated fms runs its soft iron left 2.4-2.9 deg of
+    heading error, which a sigma without the uncalibrated term put at 0.22 deg (0 % within 3 sigma).
+    """
+    return meta_calibrated or (calibration.soft_iron is not None and calibration.coverage != "poor")
+
+
 def _gyro_density(streams: SensorStreams, n_rest: int, params: SmootherParams) -> tuple[float, float]:
     """(white noise measured over the first ``n_rest`` samples (NaN: no rest), the density used)."""
     if not n_rest:
@@ -221,4 +232,4 @@ def prepare_part(streams: SensorStreams, params: SmootherParams, bias_start: np.
         mag_states=has_field and use_mag_states(params, streams, meta_calibrated),
         hard_iron_prior_ut=params.hard_iron_prior_ut if calibrated else params.hard_iron_prior_uncalibrated_ut,
         dip_measured_deg=dip, heading_start=start, bias0_sigma_rad_s=sigma_b0,
-        soft_iron_known=streams.calibration.soft_iron is not None or meta_calibrated)
+        soft_iron_known=soft_iron_known(streams.calibration, meta_calibrated))

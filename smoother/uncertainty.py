@@ -47,7 +47,8 @@ an east part: heading error tan(dip) delta, with tan(dip) from the solved,
 window-averaged field. On the simulator these are the largest errors (pooled
 over 16 seeds: 1 sigma holds 64-84 % and 3 sigma 99-100 % per axis).
 
-A magnetometer whose soft iron is not calibrated (no calibration soft_iron,
+A magnetometer whose soft iron is not calibrated (no calibration soft_iron, or
+one from a poor-coverage fit,
 no meta ``magnetometer_calibrated``) bends the heading by a smooth function
 of the heading itself, which the solution follows, so again no residual
 shows it; sigma_yaw^2 gains ``uncalibrated_soft_iron``^2 (3 % per element: a

@@ -161,3 +161,24 @@ def test_a_relative_heading_carries_the_gyro_scale_error():
         heading = wrap_angle_deg(heading - heading[0])
         cover[k] = float(np.mean(np.abs(heading) <= 3.0 * np.degrees(res.sigma_rpy_rad[:, 2])))
     assert cover[0.005] >= 0.95 and cover[0.0] < 0.9, cover
+
+
+def test_a_poor_coverage_calibration_keeps_the_soft_iron_term(sim, errors_deg):
+    """The fms run's own magnetometer fit is the plane fallback (coverage poor: the run stays
+    within +-30 deg of level), whose soft iron is only the in-plane shape: 2-3 deg of heading
+    error remain. Given as a calibration, it must not take the uncalibrated soft-iron term out of
+    the sigma (it did: 0.22 deg of median sigma_yaw, 0 % within 3 sigma)."""
+    from ahrsref.calibration import calibrate
+
+    run = sim("fms", 21).run
+    fit = calibrate(run).mag
+    assert fit.coverage == "poor"
+    cal = {"mag": {"hard_iron_uT": fit.hard_iron_ut.tolist(), "soft_iron": fit.soft_iron.tolist(),
+                   "coverage": fit.coverage}}
+    res = smooth(run, calibration=cal, model="attitude")
+    err = errors_deg(res.q_nb_wxyz, run)
+    assert np.sqrt(np.mean(err[:, 2] ** 2)) > 1.0  # the plane fit does leave a heading error
+    assert _coverage(err, res.sigma_rpy_rad)[2] >= 0.95
+    # the same fit declared good is trusted: the term is gone, the sigma far narrower
+    good = smooth(run, calibration={"mag": cal["mag"] | {"coverage": "good"}}, model="attitude")
+    assert np.median(good.sigma_rpy_rad[:, 2]) < 0.5 * np.median(res.sigma_rpy_rad[:, 2])
