@@ -320,10 +320,10 @@ class SmootherParams:
             "about north) (1 mg: the seed paper's Table 1 for this class of AHRS); 0: not added")
     uncalibrated_soft_iron: float = param(
         0.03, unit="-", lo=0.0, hi=0.5,
-        doc="per-element 1-sigma of the soft iron of a magnetometer with no soft-iron calibration, or one from a "
-            "poor-coverage fit (axis gain mismatch and cross-axis coupling of MEMS magnetometers, a few %): a smooth function of heading "
-            "that the solution follows, so no residual shows it; its heading error, RMS about this many "
-            "radians, is added to sigma_yaw; 0: not added")
+        doc="per-element 1-sigma of the soft iron of a magnetometer with no soft-iron calibration, or one "
+            "from a poor-coverage fit (axis gain mismatch and cross-axis coupling of MEMS magnetometers, a few "
+            "%): a smooth function of heading that the solution follows, so no residual shows it; its "
+            "heading error, RMS about this many radians, is added to sigma_yaw; 0: not added")
     relative_scale_sigma: float = param(
         0.005, unit="-", lo=0.0, hi=0.1,
         doc="a relative heading (no magnetometer) has no evidence of the gyro's scale-factor error: its "
