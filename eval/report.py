@@ -236,7 +236,8 @@ def _beside(fn: Callable[..., Any], *args: Any) -> Callable[[], None]:
     def wait() -> None:
         try:
             exc, caught = recv.recv()
-        except EOFError:
+        except EOFError:  # the child's end closed with nothing sent: it died (reaped first, for its code)
+            proc.join()
             exc, caught = RuntimeError(f"the process drawing the plots died (exit code {proc.exitcode})"), []
         finally:
             recv.close()
