@@ -19,12 +19,17 @@ included) the temporary is removed and the destination is as it was.
   replaced atomically; the set is complete or, on a failure while building,
   not started.
 
+Every temporary name carries the writer's process id (``.NAME.PID.XXXX.tmp``,
+``.NAME.old-PID``); a writer killed with -9 leaves them behind, and the next
+write to the same place removes those whose process is gone (`clean_stale`).
+
 Standard library only (layer 0).
 """
 
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import tempfile
 from collections.abc import Iterator
@@ -34,8 +39,49 @@ from pathlib import Path
 FILE_MODE = 0o644
 FOLDER_MODE = 0o755
 
-__all__ = ["FILE_MODE", "FOLDER_MODE", "atomic_file", "atomic_folder", "staged_files", "write_bytes",
-           "write_text"]
+__all__ = ["FILE_MODE", "FOLDER_MODE", "atomic_file", "atomic_folder", "clean_stale", "staged_files",
+           "write_bytes", "write_text"]
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's live process
+        return True
+    return True
+
+
+def clean_stale(dest: Path) -> list[Path]:
+    """Remove the temporaries a killed writer of ``dest`` left beside it (their process is gone);
+    returns what was removed. A writer killed between moving the old ``dest`` aside and the new one
+    in left no ``dest``: its ``.NAME.old-PID`` is the last complete one and is put back instead."""
+    pattern = re.compile(rf"^\.{re.escape(dest.name)}\.(?:(\d+)\..*\.tmp|old-(\d+))$")
+    removed: list[Path] = []
+    try:
+        entries = list(dest.parent.iterdir())
+    except OSError:
+        return removed
+    for p in entries:
+        m = pattern.match(p.name)
+        if m is None or _alive(int(m.group(1) or m.group(2))):
+            continue
+        if m.group(2) and not dest.exists() and not dest.is_symlink():
+            p.rename(dest)
+            continue
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p, ignore_errors=True)
+        else:
+            p.unlink(missing_ok=True)
+        removed.append(p)
+    return removed
+
+
+def _prefix(dest: Path) -> str:
+    return f".{dest.name}.{os.getpid()}."
 
 
 @contextmanager
@@ -43,7 +89,8 @@ def atomic_file(path: str | os.PathLike[str], mode: int = FILE_MODE) -> Iterator
     """Yield a temporary path beside ``path``; moved onto ``path`` when the block succeeds."""
     dest = Path(path)
     dest.parent.mkdir(parents=True, exist_ok=True)
-    fd, name = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent)
+    clean_stale(dest)
+    fd, name = tempfile.mkstemp(prefix=_prefix(dest), suffix=".tmp", dir=dest.parent)
     os.close(fd)
     tmp = Path(name)
     try:
@@ -69,7 +116,8 @@ def write_text(path: str | os.PathLike[str], text: str, encoding: str = "utf-8",
 
 def _temp_sibling(dest: Path) -> Path:
     dest.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent))
+    clean_stale(dest)
+    tmp = Path(tempfile.mkdtemp(prefix=_prefix(dest), suffix=".tmp", dir=dest.parent))
     tmp.chmod(FOLDER_MODE)
     return tmp
 

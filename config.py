@@ -46,6 +46,8 @@ def read_toml(path: str | os.PathLike[str], what: str) -> dict[str, Any]:
         raise InputError(f"{src}: cannot read the {what} file ({exc.strerror or exc})") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise InputError(f"{src}: not valid TOML ({exc})") from None
+    except RecursionError:
+        raise InputError(f"{src}: nested too deeply to be a {what} file") from None
 
 
 def read_json_object(path: str | os.PathLike[str], what: str) -> dict[str, Any]:
@@ -59,6 +61,8 @@ def read_json_object(path: str | os.PathLike[str], what: str) -> dict[str, Any]:
         raise InputError(f"{src}: cannot read the {what} file ({exc.strerror or exc})") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise InputError(f"{src}: not valid JSON ({exc})") from None
+    except RecursionError:
+        raise InputError(f"{src}: nested too deeply to be a {what} file") from None
     if not isinstance(data, dict):
         raise InputError(f"{src}: expected a JSON object")
     return data

@@ -103,14 +103,27 @@ def load_calibration(path: str | os.PathLike[str]) -> Calibration:
     return _parse(read_json_object(src, "calibration"), src)
 
 
+#: Bounds of a plausible calibration: a hard iron beyond the widest MEMS magnetometer range
+#: (AK8963: +-4900 uT) could not have been measured; a gyro bias beyond 0.5 rad/s (29 deg/s,
+#: several times the zero-rate offsets MEMS gyro datasheets give) is a unit error; a soft iron
+#: whose gains leave [0.2, 5] is not a magnetometer's distortion.
+MAX_HARD_IRON_UT = 5000.0
+MAX_GYRO_BIAS_RAD_S = 0.5
+SOFT_IRON_GAINS = (0.2, 5.0)
+
+
 def _parse(cal: dict[str, Any], src: Path) -> Calibration:
-    def arr(value: Any, shape: tuple[int, ...], name: str) -> np.ndarray:
+    def arr(value: Any, shape: tuple[int, ...], name: str, limit: float | None = None,
+            unit: str = "") -> np.ndarray:
         try:
             a = np.asarray(value, dtype=np.float64)
         except (TypeError, ValueError):
             a = np.zeros(0)
         if a.shape != shape or not np.isfinite(a).all():
             raise InputError(f"{src}: {name} must be finite numbers of shape {shape}")
+        if limit is not None and np.abs(a).max() > limit:
+            raise InputError(f"{src}: {name} = {a.tolist()}, expected each within +-{limit:g} {unit} "
+                             "(a larger value is not a sensor's; check the unit)")
         return a
 
     _refuse_near_misses(cal, ("mag", "gyro_bias_rad_s"), "", src)
@@ -121,7 +134,7 @@ def _parse(cal: dict[str, Any], src: Path) -> Calibration:
             raise InputError(f"{src}: 'mag' must be an object")
         _refuse_near_misses(mag, ("hard_iron_uT", "soft_iron"), "mag.", src)
         if "hard_iron_uT" in mag:
-            parts["hard_iron_ut"] = arr(mag["hard_iron_uT"], (3,), "mag.hard_iron_uT")
+            parts["hard_iron_ut"] = arr(mag["hard_iron_uT"], (3,), "mag.hard_iron_uT", MAX_HARD_IRON_UT, "uT")
         if "coverage" in mag:
             if mag["coverage"] not in ("good", "poor"):
                 raise InputError(f"{src}: mag.coverage {mag['coverage']!r}, expected \"good\" or \"poor\"")
@@ -130,7 +143,13 @@ def _parse(cal: dict[str, Any], src: Path) -> Calibration:
             soft = arr(mag["soft_iron"], (3, 3), "mag.soft_iron")
             if not np.allclose(soft, soft.T, atol=1e-9) or np.linalg.eigvalsh(soft).min() <= 0:
                 raise InputError(f"{src}: mag.soft_iron must be symmetric positive definite")
+            gains = np.linalg.eigvalsh(soft)
+            if gains.min() < SOFT_IRON_GAINS[0] or gains.max() > SOFT_IRON_GAINS[1]:
+                lo, hi = SOFT_IRON_GAINS
+                raise InputError(f"{src}: mag.soft_iron has gains {gains.min():.3g}..{gains.max():.3g}, expected "
+                                 f"within [{lo:g}, {hi:g}] (a magnetometer's distortion)")
             parts["soft_iron"] = soft
     if "gyro_bias_rad_s" in cal:
-        parts["gyro_bias_rad_s"] = arr(cal["gyro_bias_rad_s"], (3,), "gyro_bias_rad_s")
+        parts["gyro_bias_rad_s"] = arr(cal["gyro_bias_rad_s"], (3,), "gyro_bias_rad_s", MAX_GYRO_BIAS_RAD_S,
+                                       "rad/s")
     return Calibration(**parts)

@@ -23,6 +23,7 @@ import numpy as np
 
 from ahrsref.calibration.model import Calibration
 from ahrsref.datasets.run import ForwardSpeed, MagneticInfo, Run
+from ahrsref.datasets.validate import check_mag_time
 from ahrsref.errors import AhrsrefWarning, InputError
 
 
@@ -71,7 +72,9 @@ def calibrated_mag(run: Run, calibration: Calibration, stacklevel: int = 3) -> t
     if t_mag.size == 0 or t_mag[-1] < t[0] - 1.0 or t_mag[0] > t[-1] + 1.0:
         raise InputError(f"{run.name}: the magnetometer has no sample in {t[0]:.2f}-{t[-1]:.2f} s "
                          "(expected a field for the heading)")
-    mag = np.column_stack([np.interp(t, t_mag, run.mag[c].to_numpy()) for c in ("mx", "my", "mz")])
+    raw = run.mag[["mx", "my", "mz"]].to_numpy(dtype=np.float64)
+    check_mag_time(t, run.imu[["gx", "gy", "gz"]].to_numpy(dtype=np.float64), t_mag, raw, f"{run.name}: mag.parquet")
+    mag = np.column_stack([np.interp(t, t_mag, raw[:, i]) for i in range(3)])
     reach = max(1.0, 2.0 * float(np.median(np.diff(t_mag)))) if t_mag.size > 1 else 1.0
     i = np.clip(np.searchsorted(t_mag, t), 1, max(t_mag.size - 1, 1))
     nearest = np.minimum(np.abs(t - t_mag[i - 1]), np.abs(t_mag[np.minimum(i, t_mag.size - 1)] - t))

@@ -53,13 +53,41 @@ def main(argv: Sequence[str] | None = None) -> int:
         warnings.showwarning = show_warning
         try:
             code: int = args.func(args)
+            sys.stdout.flush()  # a closed pipe shows here, not at exit
         except AhrsrefError as exc:
-            print(f"ahrsref {args.command}: error: {exc}", file=sys.stderr)
-            return 2
+            return _say(args.command, f"error: {exc}", 2)
         except KeyboardInterrupt:
-            print(f"ahrsref {args.command}: interrupted", file=sys.stderr)
-            return 130
+            return _say(args.command, "interrupted", 130)
+        except BrokenPipeError:  # the reader of stdout went away (``| head``): nothing more to say
+            _silence_stdout()
+            return 0
+        except MemoryError:
+            return _say(args.command, "error: out of memory (the input or its --duration is too large for "
+                        "this machine)", 2)
+        except OSError as exc:  # the machine refused: permission, disk full, file-size limit, a vanished path
+            where = f"{exc.filename}: " if exc.filename else ""
+            return _say(args.command, f"error: {where}{exc.strerror or exc} (nothing was written)", 2)
     return code
+
+
+def _say(command: str, text: str, code: int) -> int:
+    """One line on stderr; the exit code."""
+    try:
+        print(f"ahrsref {command}: {text}", file=sys.stderr)
+    except OSError:  # stderr itself is gone
+        pass
+    return code
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null so the interpreter's flush at exit raises nothing."""
+    import os
+
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
 
 
 if __name__ == "__main__":  # pragma: no cover

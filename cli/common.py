@@ -46,6 +46,17 @@ def positive_float(text: str) -> float:
     return value
 
 
+def seed(text: str) -> int:
+    """A random seed: a whole number in [0, 2**32)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if not 0 <= value < 2**32:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a seed in [0, 4294967295]")
+    return value
+
+
 def run_summary(run: Run, where: Path) -> str:
     """Two lines: the run's size, rate and body frame, and its tables."""
     parts = [f"{where}: {run.name}, {run.duration_s:.1f} s, {len(run.imu)} IMU samples at "

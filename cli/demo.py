@@ -6,7 +6,7 @@ import argparse
 from typing import Any
 
 from ahrsref.cli.calibrate import summary as calibration_summary
-from ahrsref.cli.common import quiet_parent, run_summary
+from ahrsref.cli.common import quiet_parent, run_summary, seed
 from ahrsref.cli.smooth import summary as smooth_summary
 
 
@@ -14,7 +14,7 @@ def add_parser(subparsers: Any) -> None:
     p = subparsers.add_parser("demo", parents=[quiet_parent()],
                               help="simulate -> calibrate -> smooth -> score -> report on a built-in simulated FMS run")
     p.add_argument("--out", required=True, help="folder for DIR/run, DIR/calibration_run and DIR/report")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--seed", type=seed, default=0, help="random seed, 0 to 4294967295 (default 0)")
     p.set_defaults(func=run)
 
 

@@ -39,19 +39,9 @@ def add_parser(subparsers: Any) -> None:
 def check_out_file(out: str, run_dir: str, suffix: str | None = None) -> Path:
     """``--out`` as a path, after refusing a folder, a file on its way, a place inside a run folder
     or (with ``suffix``) another suffix."""
-    path = Path(out)
-    if path.is_dir():
-        raise InputError(f"--out {out}: is a folder, expected a file")
-    run_root = Path(run_dir).resolve()
-    for a in path.resolve().parents:
-        if a.exists() and not a.is_dir():
-            raise InputError(f"--out {out}: {a} is a file, expected a folder")
-        if a == run_root or (a / "meta.json").is_file():
-            raise InputError(f"--out {out}: inside the run folder {a} (its tables are not export targets; "
-                             "expected a file outside it)")
-    if suffix is not None and path.suffix.lower() != suffix:
-        raise InputError(f"--out {out}: expected a file name ending in {suffix}")
-    return path
+    from ahrsref.outputs import check_out
+
+    return check_out(out, "file", runs=[run_dir], suffix=suffix)
 
 
 def _tum(args: argparse.Namespace) -> int:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from ahrsref.cli.common import positive_float, quiet_parent, run_summary
+from ahrsref.cli.common import positive_float, quiet_parent, run_summary, seed
 from ahrsref.datasets.simulate import PROFILES
 
 
@@ -13,7 +13,7 @@ def add_parser(subparsers: Any) -> None:
     p = subparsers.add_parser("simulate", parents=[quiet_parent()], help="simulate a test profile of the seed paper")
     p.add_argument("profile", choices=PROFILES, metavar="PROFILE", help=" | ".join(PROFILES))
     p.add_argument("--out", required=True, help="run folder to write")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--seed", type=seed, default=0, help="random seed, 0 to 4294967295 (default 0)")
     p.add_argument("--duration", type=positive_float, default=None,
                    help="seconds (default: static 300, kinematic 300, fms 180, mission 3600)")
     p.add_argument("--condition", choices=("I", "II"), default="I",

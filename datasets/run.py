@@ -32,6 +32,7 @@ import pandas as pd
 from ahrsref.atomic import atomic_file, atomic_folder
 from ahrsref.datasets import validate as v
 from ahrsref.errors import AhrsrefWarning, InputError
+from ahrsref.outputs import check_out
 from ahrsref.timeseries import sample_intervals
 
 _NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")
@@ -263,10 +264,24 @@ def margin_rows(t: np.ndarray, lo: float, hi: float) -> tuple[int, int]:
 
 def check_name(name: str, kind: str) -> str:
     """A table name usable as a file name (letters, digits, ``_ . -``)."""
-    if not _NAME_RE.match(name) or len(name) > 100:
+    if not isinstance(name, str) or not _NAME_RE.fullmatch(name) or len(name) > 100:
         raise InputError(f"{kind} name {name[:40]!r}{'...' if len(name) > 40 else ''} is not usable as a file "
                          "name (letters, digits, _ . -; at most 100)")
     return name
+
+
+def _named_tables(folder: Path, kind: str) -> list[Path]:
+    """The ``*.parquet`` tables of ``folder`` whose names `check_name` accepts; the others are
+    left out with a warning (a name no command writes, e.g. one with a newline)."""
+    out = []
+    for p in sorted(folder.glob("*.parquet")):
+        try:
+            check_name(p.stem, kind)
+            out.append(p)
+        except InputError:
+            warnings.warn(f"{p!r}: {kind} table name is not usable (letters, digits, _ . -); left out",
+                          AhrsrefWarning, stacklevel=3)
+    return out
 
 
 def _read_parquet(path: Path) -> pd.DataFrame:
@@ -295,6 +310,10 @@ def read_meta(run_dir: str | os.PathLike[str]) -> dict[str, Any]:
         meta = json.loads(path.read_text(encoding="utf-8"))
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise InputError(f"{path}: not valid JSON ({exc})") from None
+    except RecursionError:
+        raise InputError(f"{path}: nested too deeply to be a run's metadata") from None
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read ({exc.strerror or exc})") from None
     return v.validate_meta(meta, str(path))
 
 
@@ -320,7 +339,7 @@ def imu_table(root: Path) -> Path:
 def read_aiding(root: Path) -> dict[str, pd.DataFrame]:
     """Every ``RUN/aiding/NAME.parquet``, checked: name -> table."""
     return {p.stem: v.validate_aiding(_read_parquet(p), p.stem, str(p))
-            for p in sorted((root / "aiding").glob("*.parquet"))}
+            for p in _named_tables(root / "aiding", "aiding")}
 
 
 def read_run(run_dir: str | os.PathLike[str]) -> Run:
@@ -331,8 +350,9 @@ def read_run(run_dir: str | os.PathLike[str]) -> Run:
     imu = v.validate_imu(_read_parquet(imu_path), str(imu_path))
     mag_path = root / "mag.parquet"
     mag = v.validate_mag(_read_parquet(mag_path), str(mag_path)) if mag_path.is_file() else None
+    v.check_tables_gyro(imu, str(imu_path))
     attitude = {}
-    for p in sorted((root / "attitude").glob("*.parquet")):
+    for p in _named_tables(root / "attitude", "attitude"):
         attitude[p.stem] = v.validate_attitude(_read_parquet(p), str(p))
     aiding = read_aiding(root)
     sc_path = root / "scored.parquet"
@@ -365,18 +385,17 @@ def write_run(run: Run, run_dir: str | os.PathLike[str]) -> Path:
     An existing empty folder, or an existing run folder (one with meta.json),
     is replaced; any other existing path is refused.
     """
-    dest = Path(run_dir)
-    for above in dest.resolve().parents:
-        if (above / "meta.json").is_file():
-            raise InputError(f"{dest}: inside the run folder {above} (a run folder holds no other run; "
-                             "choose an --out outside it)")
+    dest = check_out(run_dir, "folder", run_folder_ok=True)
+    if set(v.IMU_COLUMNS) <= set(run.imu.columns) and len(run.imu) >= 2:  # an importer's unit error stops here
+        v.check_tables_gyro(run.imu, f"{dest}/imu.parquet")
     if dest.exists():
         if not dest.is_dir():
             raise InputError(f"{dest}: exists and is not a folder (expected a run folder path)")
         if any(dest.iterdir()) and not (dest / "meta.json").is_file():
             raise InputError(f"{dest}: exists, is not empty and is not a run folder; choose another --out")
     with atomic_folder(dest) as tmp:
-        meta = {"schema": v.SCHEMA_VERSION, "nav_frame": "NED", "body_frame": "FRD"} | run.meta
+        meta = v.validate_meta({"schema": v.SCHEMA_VERSION, "nav_frame": "NED", "body_frame": "FRD"} | run.meta,
+                               f"{dest}/meta.json")
         (tmp / "meta.json").write_text(json.dumps(meta, indent=2, sort_keys=False) + "\n", encoding="utf-8")
         _write_table(run.imu, tmp / "imu.parquet")
         if run.mag is not None:

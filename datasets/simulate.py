@@ -73,6 +73,7 @@ Deterministic for a seed.
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any, NamedTuple
@@ -320,6 +321,32 @@ def _sixpos(duration: float, rng: np.random.Generator) -> Profile:
         t += move + hold
     return Profile("sixpos", duration, yaw, pitch, roll, Signal(0.0),
                    description="six-position static sequence, 20 s holds, 5 s moves")
+
+
+#: Peak memory of `simulate` (with the run's tables) per sample [bytes], measured with
+#: /usr/bin/time on a 1 h mission (see `check_fits`).
+SIM_BYTES_PER_SAMPLE = 2000
+
+
+def physical_memory_bytes() -> int | None:
+    """This machine's physical memory [bytes] (None where the system does not say)."""
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE")) * int(os.sysconf("SC_PHYS_PAGES"))
+    except (AttributeError, ValueError, OSError):
+        return None
+
+
+def check_fits(profile: str, duration_s: float, rate_hz: float) -> None:
+    """Refuse up front a simulation that would not fit in this machine's memory (InputError)."""
+    total = physical_memory_bytes()
+    if total is None or not math.isfinite(duration_s) or not math.isfinite(rate_hz):
+        return
+    n = duration_s * rate_hz
+    if n * SIM_BYTES_PER_SAMPLE > 0.8 * total:
+        most = 0.8 * total / SIM_BYTES_PER_SAMPLE / rate_hz
+        raise InputError(f"simulate {profile}: --duration {duration_s:g} s is {n:.3g} samples at {rate_hz:g} Hz, "
+                         f"about {n * SIM_BYTES_PER_SAMPLE / 1e9:.3g} GB of memory; this machine has "
+                         f"{total / 1e9:.3g} GB (expected at most about {most:.3g} s)")
 
 
 def make_profile(name: str, duration_s: float | None, rng: np.random.Generator,
@@ -578,6 +605,8 @@ def simulate(profile: str, seed: int = 0, duration_s: float | None = None,
     """Simulate ``profile`` (one of `PROFILES`) with ``sensor`` and ``seed``: sensor data,
     aiding and ``attitude/truth`` (the EKF replay is `ahrsref.pipelines.simulate_run`'s)."""
     sensor = sensor or SensorModel()
+    if duration_s is not None:
+        check_fits(profile, float(duration_s), float(sensor.sample_rate_hz))
     rng = Streams.from_seed(seed)
     prof = make_profile(profile, duration_s, rng.profile, condition)
     err = _Errors.draw(sensor, rng.bias)

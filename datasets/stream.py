@@ -149,6 +149,7 @@ def scan_sensor(path: Path, kind: str) -> SensorFile:
     if n_bad:
         v.nan_rows_verdict(n_bad, bad_all.size, columns[int(np.argmax(col_bad))], source)
     t = np.concatenate(t_parts) if t_parts else np.zeros(0)
+    v.check_sensor_rate(t, kind, source)
     v.check_time_values(t, source)
     norms = [np.concatenate([p[i] for p in norm_parts]) for i in range(len(norm_parts[0]))]
     if kind == "imu":

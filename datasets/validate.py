@@ -8,8 +8,10 @@ constants so that callers and documentation share one source.
 
 from __future__ import annotations
 
+import math
 import warnings
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -68,6 +70,31 @@ def find_gaps(t_s: np.ndarray, factor: float = GAP_FACTOR) -> list[tuple[float, 
     med = float(np.median(dt))
     idx = np.flatnonzero(dt > factor * med)
     return [(float(t_s[i]), float(t_s[i + 1])) for i in idx]
+
+
+#: The sample rates a sensor table may have [Hz]: a median interval outside them is time in
+#: another unit (ms, us, ns read as s), not a sensor.
+SENSOR_RATE_HZ = {"imu": (1.0, 100_000.0), "mag": (0.2, 100_000.0)}
+_TIME_UNITS = (("is in ms", 1e-3), ("is in us", 1e-6), ("is in ns", 1e-9), ("was seconds read as ms", 1e3),
+               ("was seconds read as us", 1e6), ("was seconds read as ns", 1e9))
+
+
+def check_sensor_rate(t: np.ndarray, kind: str, source: str) -> None:
+    """Refuse a sensor table whose median sample rate is implausible for ``kind`` (imu, mag),
+    naming the time unit that would make it plausible (InputError)."""
+    if t.size < 2:
+        return
+    dt = float(np.median(np.diff(t)))
+    if not (math.isfinite(dt) and dt > 0):
+        return  # check_time_values names it
+    lo, hi = SENSOR_RATE_HZ[kind]
+    rate = 1.0 / dt
+    if lo <= rate <= hi:
+        return
+    likely = next((f"; if t {u}, {rate / f:.6g} Hz" for u, f in _TIME_UNITS if 10.0 <= rate / f <= 10_000.0),
+                  "")
+    raise InputError(f"{source}: column 't' has a median interval of {dt:.6g} s, a rate of {rate:.6g} Hz, "
+                     f"outside [{lo:g}, {hi:g}] Hz (expected seconds{likely})")
 
 
 def check_time(df: pd.DataFrame, source: str, warn_gaps: bool = True, min_rows: int = 2) -> None:
@@ -177,6 +204,176 @@ def check_imu_unit_values(rate: np.ndarray, acc_norm: np.ndarray, source: str) -
         )
 
 
+#: The gyro-unit consistency check (`check_gyro_consistency`): windows of this length [s], each
+#: end's direction the mean over this many seconds, direction changes above this [deg] count.
+GYRO_CHECK_WINDOW_S = 0.5
+GYRO_CHECK_END_S = 0.05
+GYRO_CHECK_MIN_DEG = 3.0
+#: Scales tried on the gyro: as given, given in deg/s, given in rad/s but divided by 57.3.
+GYRO_SCALES = {"rad/s": 1.0, "deg/s": math.pi / 180.0, "rad/s divided by 57.3": 180.0 / math.pi}
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(v, axis=1, keepdims=True)
+    return np.asarray(v / np.where(n > 0, n, 1.0), dtype=np.float64)
+
+
+def _angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), np.einsum("ij,ij->i", a, b)))
+
+
+def _rotate_back(u: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Exp(-r) u row by row (Rodrigues): where a nav-fixed direction u is seen after the body turns by r."""
+    theta = np.linalg.norm(r, axis=1, keepdims=True)
+    k = r / np.where(theta > 0, theta, 1.0)
+    c, s_ = np.cos(-theta), np.sin(-theta)
+    return np.asarray(u * c + np.cross(k, u) * s_ + k * np.einsum("ij,ij->i", k, u)[:, None] * (1.0 - c),
+                      dtype=np.float64)
+
+
+def gyro_scale_misfits(t: np.ndarray, omega: np.ndarray, directions: Sequence[tuple[np.ndarray, np.ndarray]],
+                       max_windows: int = 4000) -> tuple[dict[str, float], int]:
+    """({scale name: median misfit [deg]}, windows used): how well the gyro, scaled by each of
+    `GYRO_SCALES`, carries nav-fixed directions (gravity from the accelerometer, the field) from
+    one end of a `GYRO_CHECK_WINDOW_S` window to the other. ``directions``: (N, 3) vectors and an
+    (N,) mask of the samples where each is trusted (|a| near g, |m| near its median)."""
+    n = t.size
+    if n < 4:
+        return {}, 0
+    dt = np.diff(t)
+    fs = 1.0 / float(np.median(dt))
+    w, e = max(2, round(GYRO_CHECK_WINDOW_S * fs)), max(1, round(GYRO_CHECK_END_S * fs))
+    if n <= w + 2 * e + 1:
+        return {}, 0
+    s0 = np.arange(e, n - w - e, max(1, (n - w - 2 * e) // max_windows))
+    rot = np.vstack([np.zeros((1, 3)), np.cumsum(omega[:-1] * dt[:, None], axis=0)])  # omega_k covers [t_k, t_k+1]
+    r = rot[s0 + w] - rot[s0]
+    miss: dict[str, list[np.ndarray]] = {k: [] for k in GYRO_SCALES}
+    used = 0
+    for vec, ok in directions:
+        c = np.vstack([np.zeros((1, 3)), np.cumsum(vec, axis=0)])
+        cok = np.concatenate([[0], np.cumsum(~ok)])
+        u0, u1 = (_unit(c[i + e] - c[i - e]) for i in (s0, s0 + w))  # each end's mean direction
+        ok0, ok1 = ((cok[i + e] - cok[i - e]) == 0 for i in (s0, s0 + w))
+        observed = _angle_deg(u0, u1)
+        pred = {k: _rotate_back(u0, f * r) for k, f in GYRO_SCALES.items()}
+        # the direction turned, or the gyro as given says it did: each hypothesis must then agree
+        sel = ok0 & ok1 & ((observed > GYRO_CHECK_MIN_DEG) | (_angle_deg(u0, pred["rad/s"]) > GYRO_CHECK_MIN_DEG))
+        used += int(sel.sum())
+        for k, p in pred.items():
+            miss[k].append(_angle_deg(p[sel], u1[sel]))
+    return {k: float(np.median(np.concatenate(v))) for k, v in miss.items() if sum(x.size for x in v)}, used
+
+
+def check_gyro_consistency(t: np.ndarray, omega: np.ndarray, f: np.ndarray, source: str) -> None:
+    """Refuse a gyro whose unit disagrees with the physics (InputError): a gyro in deg/s read as
+    rad/s turns 57 times further than the accelerometer's gravity direction does over the same
+    half-second windows. In windows where that direction turned by more than `GYRO_CHECK_MIN_DEG`
+    (and |a| stays within 10 % of g at both ends), the gyro as given misses it by about as much as
+    it turned, or by tens of degrees; in the right unit by a fraction of a degree. The field is not
+    used: a raw magnetometer's hard iron (90 uT on some of Rasteiro's units) turns with the body.
+    Undecidable runs (fewer than 20 such windows: at rest, or turning about the vertical only) pass."""
+    a = np.linalg.norm(f, axis=1)
+    miss, used = gyro_scale_misfits(t, omega, [(f, np.abs(a - 9.80665) < 0.1 * 9.80665)])
+    if used < 20 or not miss:
+        return
+    best = min(miss, key=lambda k: miss[k])
+    if best != "rad/s" and miss[best] < 0.3 * miss["rad/s"]:
+        raise InputError(
+            f"{source}: gyro columns gx, gy, gz look like {best}, not rad/s: over {used} half-second windows "
+            f"the gyro as given misses the accelerometer's turn of the gravity direction by {miss['rad/s']:.2g} "
+            f"deg (median), as {best} by {miss[best]:.2g} deg; convert, or give gyro_unit in the import map")
+
+
+#: The field's time-stamp check (`check_mag_time`): its samples on grids of these rates [Hz] (the
+#: finer for fast turns, the coarser for slow ones: the better of the two counts), the time offsets
+#: tried [s] (either sign), the misfit below which time 0 passes at once, and the field's turn rate
+#: [deg/s] above which a grid point is used.
+MAG_TIME_GRIDS_HZ = (10.0, 4.0)
+MAG_TIME_OFFSETS_S = (0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 30.0, 45.0, 60.0, 90.0, 120.0, 180.0, 300.0)
+MAG_TIME_MISFIT_OK = 0.3
+MAG_TIME_MIN_DEG_S = 0.5
+
+
+def _box_means(t: np.ndarray, x: np.ndarray, centres: np.ndarray, half: float) -> np.ndarray:
+    """(M, 3) means of ``x`` over [c - half, c + half] for each centre (NaN where none)."""
+    c = np.vstack([np.zeros((1, x.shape[1])), np.cumsum(x, axis=0)])
+    lo, hi = np.searchsorted(t, centres - half), np.searchsorted(t, centres + half)
+    n = (hi - lo)[:, None]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.asarray(np.where(n > 0, (c[hi] - c[lo]) / np.maximum(n, 1), np.nan), dtype=np.float64)
+
+
+def mag_time_misfit(t: np.ndarray, omega: np.ndarray, t_mag: np.ndarray, mag: np.ndarray,
+                    offset_s: float, grid_hz: float = MAG_TIME_GRIDS_HZ[0]) -> tuple[float, int]:
+    """(normalised misfit, points used) of the field read ``offset_s`` late against the gyro.
+
+    A field fixed in the nav frame, seen through a hard iron h, obeys dm/dt = -omega x (m - h):
+    linear in h, which is fitted, so an uncalibrated magnetometer is judged as well. On a
+    ``grid_hz`` grid, m and omega are means over one grid step and dm/dt the difference
+    of the neighbours' means (noise averaged down); the misfit is the RMS of what the fit leaves
+    over the RMS of dm/dt, on the points where the field turns by more than 2 deg/s (NaN with
+    fewer than 30 of them)."""
+    step = 1.0 / grid_hz
+    tg = np.arange(max(t[0], t_mag[0] + offset_s) + step, min(t[-1], t_mag[-1] + offset_s) - step, step)
+    if tg.size < 40:
+        return float("nan"), 0
+    half = 0.5 * step
+    m = _box_means(t_mag, mag, tg - offset_s, half)
+    w = _box_means(t, omega, tg, half)
+    dm = np.full_like(m, np.nan)
+    dm[1:-1] = (m[2:] - m[:-2]) / (2.0 * step)
+    wx = np.zeros((tg.size, 3, 3))  # [omega]x
+    wx[:, 0, 1], wx[:, 0, 2], wx[:, 1, 2] = -w[:, 2], w[:, 1], -w[:, 0]
+    wx[:, 1, 0], wx[:, 2, 0], wx[:, 2, 1] = w[:, 2], -w[:, 1], w[:, 0]
+    y = dm + np.einsum("nij,nj->ni", wx, m)  # = [omega]x h
+    norm = np.linalg.norm(m, axis=1)
+    ok = np.isfinite(y).all(axis=1) & np.isfinite(wx).all(axis=(1, 2))
+    turning = np.zeros(tg.size, dtype=bool)
+    if ok.any():
+        turning[ok] = np.linalg.norm(dm[ok], axis=1) > math.radians(MAG_TIME_MIN_DEG_S) * float(np.median(norm[ok]))
+    if turning.sum() < 30:
+        return float("nan"), int(turning.sum())
+    a, b = wx[turning].reshape(-1, 3), y[turning].reshape(-1)
+    h, *_ = np.linalg.lstsq(a, b, rcond=None)
+    resid = y[turning] - np.einsum("nij,j->ni", wx[turning], h)
+    return float(np.sqrt(np.mean(resid**2)) / np.sqrt(np.mean(dm[turning] ** 2))), int(turning.sum())
+
+
+def _best_misfit(t: np.ndarray, omega: np.ndarray, t_mag: np.ndarray, mag: np.ndarray, offset_s: float) -> float:
+    got = [mag_time_misfit(t, omega, t_mag, mag, offset_s, hz)[0] for hz in MAG_TIME_GRIDS_HZ]
+    got = [x for x in got if math.isfinite(x)]
+    return min(got) if got else float("nan")
+
+
+def check_mag_time(t: np.ndarray, omega: np.ndarray, t_mag: np.ndarray, mag: np.ndarray, source: str) -> None:
+    """Refuse a field whose time stamps disagree with the gyro's (InputError): its turning, as the
+    gyro predicts it (`mag_time_misfit`), fits at a time offset of a second or more at least twice
+    as well as at 0 (a mag table shifted by 90 s gave 23 deg of heading error under a 0.3 deg
+    sigma). On BROAD and Rasteiro as recorded, time 0 fits best on every trial."""
+    if t_mag.size < 60 or t.size < 60:
+        return
+    at0 = _best_misfit(t, omega, t_mag, mag, 0.0)
+    if not math.isfinite(at0) or at0 < MAG_TIME_MISFIT_OK:
+        return
+    tried = [(_best_misfit(t, omega, t_mag, mag, sgn * off), sgn * off)
+             for off in MAG_TIME_OFFSETS_S for sgn in (1.0, -1.0)]
+    tried = [(x, off) for x, off in tried if math.isfinite(x)]
+    if not tried:
+        return
+    best, off = min(tried)
+    if best < 0.5 * at0 and best < 2.0 * MAG_TIME_MISFIT_OK:  # and that offset does fit
+        raise InputError(f"{source}: the field's time stamps disagree with the gyro's: its turning fits the gyro "
+                         f"with the field {-off:+g} s earlier than stamped (misfit {best:.2f}) and not as stamped "
+                         f"(misfit {at0:.2f}); expected the mag and imu tables on one clock, in seconds")
+
+
+def check_tables_gyro(imu: pd.DataFrame, source: str) -> None:
+    """`check_gyro_consistency` on a run's checked imu table."""
+    check_gyro_consistency(imu["t"].to_numpy(dtype=np.float64), imu[["gx", "gy", "gz"]].to_numpy(dtype=np.float64),
+                           imu[["ax", "ay", "az"]].to_numpy(dtype=np.float64), source)
+
+
 def likely_mag_unit(median_norm: float) -> str:
     """Name the unit a field of this median norm is probably in (Earth field ~25-65 uT)."""
     if median_norm > 2000.0:
@@ -209,6 +406,7 @@ def _validate_sensor(df: pd.DataFrame, columns: Sequence[str], source: str,
     require_columns(df, columns, source)
     df = drop_nan_rows(df, columns, source)
     df = df.loc[:, list(columns)].astype(np.float64)
+    check_sensor_rate(df["t"].to_numpy(), "imu" if "gx" in columns else "mag", source)
     check_time(df, source)
     check_units(df, source)
     return df
@@ -311,10 +509,84 @@ GYRO_SAMPLE_COVERS = ("next_interval", "previous_interval")
 SMOOTHED_HEADINGS = ("magnetic", "relative")
 
 
+@dataclass(frozen=True)
+class MetaNumber:
+    """A numeric meta.json key: finite, in [lo, hi] ``unit`` (``zero_ok``: 0 as well, meaning none)."""
+
+    lo: float
+    hi: float
+    unit: str
+    zero_ok: bool = False
+    size: int = 0  # 0: one number; n: a list of n numbers, each in [lo, hi]
+
+
+#: The numeric keys of meta.json (DESIGN.md: "every numeric key is validated by type and range
+#: when a run is read"), dotted for those inside an object. Absent or null: not given.
+META_NUMBERS: dict[str, MetaNumber] = {
+    # a forward speed above 300 m/s is no vehicle this smoother's speed correction models; 0 = none
+    "nominal_speed_m_s": MetaNumber(1e-3, 300.0, "m/s", zero_ok=True),
+    "sample_rate_hz": MetaNumber(1.0, 100_000.0, "Hz"),
+    "magnetic.declination_deg": MetaNumber(-180.0, 180.0, "deg"),
+    "magnetic.dip_deg": MetaNumber(-90.0, 90.0, "deg"),
+    "magnetic.field_uT": MetaNumber(0.0, 1000.0, "uT"),
+    "location.lat_deg": MetaNumber(-90.0, 90.0, "deg"),
+    "location.lon_deg": MetaNumber(-180.0, 180.0, "deg"),
+    "location.alt_m": MetaNumber(-12_000.0, 100_000.0, "m"),
+    "dvl.rotation_wxyz": MetaNumber(-1.0 - 1e-6, 1.0 + 1e-6, "", size=4),
+    "dvl.lever_arm_m": MetaNumber(-100.0, 100.0, "m", size=3),
+}
+#: Keys whose value must be a JSON object when given.
+META_OBJECTS = ("magnetic", "location", "dvl", "source", "simulation")
+#: Keys whose value must be a string when given (no control characters).
+META_STRINGS = ("name", "date", "position_source")
+#: How deep meta.json may nest (objects and lists): deeper is not a run's metadata.
+META_MAX_DEPTH = 32
+
+
+def _is_real(val: Any) -> bool:
+    return isinstance(val, int | float) and not isinstance(val, bool)
+
+
+def _depth(obj: Any, limit: int) -> int:
+    """Nesting depth of ``obj``, counted up to ``limit + 1`` (no recursion)."""
+    stack, deepest = [(obj, 1)], 0
+    while stack:
+        x, d = stack.pop()
+        if isinstance(x, dict | list):
+            deepest = max(deepest, d)
+            if deepest > limit:
+                return deepest
+            stack.extend((v, d + 1) for v in (x.values() if isinstance(x, dict) else x))
+    return deepest
+
+
+def _meta_value(meta: dict[str, Any], dotted: str) -> Any:
+    head, _, tail = dotted.partition(".")
+    val = meta.get(head)
+    return val.get(tail) if tail and isinstance(val, dict) else (None if tail else val)
+
+
+def _check_meta_number(key: str, val: Any, spec: MetaNumber, source: str) -> None:
+    unit = f" {spec.unit}" if spec.unit else ""
+    rng = f"{'0 or ' if spec.zero_ok else ''}[{spec.lo:g}, {spec.hi:g}]{unit}"
+    vals = val if spec.size else [val]
+    if spec.size and (not isinstance(val, list) or len(val) != spec.size):
+        raise InputError(f"{source}: {key} = {val!r}, expected a list of {spec.size} numbers, each in {rng}")
+    for x in vals:
+        ok = _is_real(x) and math.isfinite(x) and (spec.lo <= x <= spec.hi or (spec.zero_ok and x == 0))
+        if not ok:
+            what = f"a number in {rng}" if not spec.size else f"a list of {spec.size} numbers, each in {rng}"
+            raise InputError(f"{source}: {key} = {val!r}, expected {what}")
+
+
 def validate_meta(meta: Any, source: str) -> dict[str, Any]:
-    """The checked meta.json content."""
+    """The checked meta.json content: the frames and words this version reads, every key of
+    `META_OBJECTS`, `META_STRINGS` and `META_NUMBERS` by type and range, at most
+    `META_MAX_DEPTH` levels deep."""
     if not isinstance(meta, dict):
         raise InputError(f"{source}: expected a JSON object, got {type(meta).__name__}")
+    if _depth(meta, META_MAX_DEPTH) > META_MAX_DEPTH:
+        raise InputError(f"{source}: nested more than {META_MAX_DEPTH} levels deep (expected a run's metadata)")
     schema = meta.get("schema")
     if schema != SCHEMA_VERSION:
         raise InputError(
@@ -336,6 +608,17 @@ def validate_meta(meta: Any, source: str) -> dict[str, Any]:
     heading = meta.get("smoothed_heading", "magnetic")
     if heading not in SMOOTHED_HEADINGS:
         raise InputError(f"{source}: smoothed_heading {heading!r}, expected one of {', '.join(SMOOTHED_HEADINGS)}")
+    for key in META_OBJECTS:
+        if meta.get(key) is not None and not isinstance(meta[key], dict):
+            raise InputError(f"{source}: {key} = {meta[key]!r}, expected a JSON object")
+    for key in META_STRINGS:
+        val = meta.get(key)
+        if val is not None and (not isinstance(val, str) or not val.isprintable()):
+            raise InputError(f"{source}: {key} = {val!r}, expected a string (printable, one line)")
+    for key, spec in META_NUMBERS.items():
+        val = _meta_value(meta, key)
+        if val is not None:
+            _check_meta_number(key, val, spec, source)
     out = dict(meta)
     out.setdefault("name", "run")
     out["nav_frame"] = nav

@@ -1,9 +1,11 @@
 """Render a score: metrics.json (DESIGN.md), details.json, PNG plots, report.md,
 report.html (plots embedded), recording.rrd and an evo result zip.
 
-Everything is written into a temporary folder beside ``out_dir`` first and
-moved in only when all of it succeeded (`ahrsref.atomic.staged_files`: no
-partial output); the summary files are each written atomically.
+Everything is written into a temporary folder beside ``out_dir`` first, which
+replaces ``out_dir`` as a whole only when all of it succeeded
+(`ahrsref.atomic.atomic_folder`: no partial output, and no earlier output left
+beside the new one); `check_out_dir` first refuses a folder that holds anything
+score did not write. The summary files are each written atomically.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from ahrsref.atomic import staged_files, write_text
+from ahrsref.atomic import atomic_folder, write_text
 from ahrsref.eval.metrics import AXES
 from ahrsref.eval.score import ScoreResult, fmt, summary_rows
 
@@ -159,8 +161,22 @@ OUTPUT_NAMES = ("metrics.json", "details.json", "report.md", "report.html", "rec
                 "errors_time.png", "errors_hist.png", "attitude_time.png")
 
 
-def check_out_dir(out_dir: Path, res_names: list[str]) -> None:
-    """Refuse an output folder that is a file, has a file on its way, or where an output name is a folder."""
+def _is_score_metrics(path: Path) -> bool:
+    """``path`` is a metrics.json that score wrote (estimate, reference, errors_deg)."""
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError, RecursionError):
+        return False
+    return isinstance(data, dict) and {"estimate", "reference", "errors_deg"} <= set(data)
+
+
+def check_out_dir(out_dir: Path, res_names: list[str], folders: list[str] | None = None) -> None:
+    """Refuse an output folder that is a file, has a file on its way, where an output name is a
+    folder, or that holds what score did not write: a folder that is not empty must be an earlier
+    score's (its metrics.json score's own; nothing but score's outputs, ``res_names`` and
+    ``folders``), since its outputs replace the folder as a whole."""
+    import fnmatch
+
     from ahrsref.errors import InputError
 
     for a in (out_dir, *out_dir.parents):
@@ -169,6 +185,17 @@ def check_out_dir(out_dir: Path, res_names: list[str]) -> None:
     for name in (*OUTPUT_NAMES, *res_names):
         if (out_dir / name).is_dir():
             raise InputError(f"--out {out_dir}: {out_dir / name} is a folder, where score writes a file")
+    if not out_dir.is_dir():
+        return
+    ours = {*OUTPUT_NAMES, *res_names, *(folders or [])}
+    foreign = sorted(p.name for p in out_dir.iterdir() if not p.name.startswith(".") and p.name not in ours
+                     and not fnmatch.fnmatch(p.name, "*_vs_*.zip"))
+    metrics = out_dir / "metrics.json"
+    if metrics.exists() and not _is_score_metrics(metrics):
+        foreign.insert(0, "metrics.json (not a score's)")
+    if foreign:
+        raise InputError(f"--out {out_dir}: holds files score did not write ({', '.join(foreign[:3])}"
+                         f"{', ...' if len(foreign) > 3 else ''}); expected a new folder or an earlier score's")
 
 
 def write_outputs(res: ScoreResult, out_dir: Path, extra_md: list[str] | None = None,
@@ -182,7 +209,7 @@ def write_outputs(res: ScoreResult, out_dir: Path, extra_md: list[str] | None = 
     from ahrsref.eval.plots import SCORE_PLOT_NAMES, score_plots
     from ahrsref.eval.recording import write_recording
 
-    with staged_files(out_dir) as tmp:
+    with atomic_folder(out_dir) as tmp:  # the folder as a whole: no earlier output is left beside these
         for name, src in (extra_files or {}).items():
             (tmp / name).parent.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(src, tmp / name)

@@ -57,6 +57,7 @@ from pathlib import Path
 from typing import Any
 
 from ahrsref.errors import InputError
+from ahrsref.outputs import check_out
 from ahrsref.pipelines.cluster import completed, one_line, open_client
 from ahrsref.pipelines.inputs import json_safe
 
@@ -291,13 +292,7 @@ def run_one(task: dict[str, Any]) -> dict[str, Any]:
 
 
 def _check_out(runs: list[Path], out: Path, options: BatchOptions) -> None:
-    for a in (out, *out.parents):
-        if a.exists() and not a.is_dir():
-            raise InputError(f"--out {out}: {a} is a file, expected a folder")
-    o = out.resolve()
-    for rd in runs:
-        if o == rd or rd in o.parents:
-            raise InputError(f"--out {out}: inside the run folder {rd} (expected a folder of its own)")
+    check_out(out, "folder", runs=runs)
     if len(set(runs)) != len(runs):
         raise InputError("batch: a run is given twice")
     names = [r.name for r in runs]

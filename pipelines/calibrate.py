@@ -24,6 +24,7 @@ from ahrsref.calibration import CalibrationResult, MagCalibration, calibrate
 from ahrsref.calibration.model import Calibration
 from ahrsref.datasets.run import Run, read_run
 from ahrsref.errors import AhrsrefWarning, InputError
+from ahrsref.outputs import check_out
 from ahrsref.pipelines.inputs import json_safe
 from ahrsref.smoother import SmootherParams, smooth_attitude
 
@@ -110,6 +111,9 @@ def check_calibration_paths(run_dir: Path, out: Path, plots: Path) -> None:
         if other:
             raise InputError(f"--plots {plots}: holds files calibrate did not write ({', '.join(other[:3])}); "
                              "expected a new folder or one of earlier calibration plots")
+    # and what every command's outputs are checked for (another run's folder, permission, ...)
+    check_out(out, "file", runs=[run_dir], inside_run=run_dir, suffix=".json")
+    check_out(plots, "folder", flag="--plots", runs=[run_dir], inside_run=run_dir)
 
 
 def write_calibration(result: CalibrationResult, raw_ut: np.ndarray, out: Path, plots: Path,

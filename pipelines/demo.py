@@ -21,9 +21,9 @@ from pathlib import Path
 import numpy as np
 
 from ahrsref.datasets.run import Run, read_run, write_run
-from ahrsref.errors import InputError
 from ahrsref.eval.report import write_outputs
 from ahrsref.eval.score import ScoreResult, score
+from ahrsref.outputs import check_out
 from ahrsref.pipelines.calibrate import CalibrateRunResult, calibrate_run
 from ahrsref.pipelines.simulate import simulate_run
 from ahrsref.pipelines.smooth import SmoothRunResult, smooth_run
@@ -55,7 +55,7 @@ def demo_markdown(cal: CalibrateRunResult, smoothed: SmoothRunResult, report: Pa
              f"- soft iron: {np.round(m.soft_iron, 4).tolist()}",
              f"- field {m.field_norm_ut:.2f} uT; norm residual {m.raw_residual_pct:.2f} % raw, "
              f"{m.residual_pct:.2f} % calibrated", ""]
-    lines += [f"![{p.stem}]({p.relative_to(report).as_posix()})" for p in cal.plots]
+    lines += [f"![{p.stem}](calibration/{p.name})" for p in cal.plots]  # copied into the report
     lines += ["", "## The smoothed reference (the FMS run, calibration applied)", "",
               f"- model {result.model}, {result.keyframes} keyframes, {result.iterations} iterations",
               f"- median sigma roll / pitch / yaw: {sig[0]:.3f} / {sig[1]:.3f} / {sig[2]:.3f} deg"]
@@ -64,17 +64,16 @@ def demo_markdown(cal: CalibrateRunResult, smoothed: SmoothRunResult, report: Pa
 
 def demo(out: str | os.PathLike[str], seed: int = 0) -> DemoResult:
     """Run the demo into ``out`` (see the module docs)."""
-    out_dir = Path(out)
-    if out_dir.exists() and not out_dir.is_dir():
-        raise InputError(f"{out_dir}: exists and is not a folder (expected a folder for the demo output)")
+    out_dir = check_out(out, "folder")
     run_dir = write_run(simulate_run("fms", seed=seed, condition="I").run, out_dir / "run")
     run = read_run(run_dir)  # read back: the folder is valid by the contract
     cal_run = write_run(simulate_run("tumble", seed=seed + 1).run, out_dir / "calibration_run")
     report = out_dir / "report"
-    cal = calibrate_run(cal_run, cal_run / "calibration.json", report / "calibration", "auto")
+    cal = calibrate_run(cal_run, cal_run / "calibration.json", cal_run / "calibration_plots", "auto")
     shutil.copyfile(cal.json_path, run_dir / "calibration.json")
     smoothed = smooth_run(run_dir)
     scored = score(read_run(run_dir), "ekf", "smoothed", {"heading"})
-    files = write_outputs(scored, report, extra_md=demo_markdown(cal, smoothed, report))
+    files = write_outputs(scored, report, extra_md=demo_markdown(cal, smoothed, report),
+                          extra_files={f"calibration/{p.name}": p for p in cal.plots})
     return DemoResult(run=run, run_dir=run_dir, calibration_run_dir=cal_run, calibration=cal, smoothed=smoothed,
                       score=scored, report_dir=report, files=files)

@@ -28,8 +28,8 @@ class ReplayRunResult:
 def check_replay_name(name: str) -> str:
     """A table name replay may write (a file name, and none of `PROTECTED_TABLES`)."""
     check_name(name, "attitude")
-    if name in PROTECTED_TABLES:
-        raise InputError(f"--name {name}: the run's own {name} table (expected another name, e.g. replay)")
+    if name.lower() in PROTECTED_TABLES:  # case too: on a case-insensitive file system TRUTH is truth
+        raise InputError(f"--name {name}: the run's own {name.lower()} table (expected another name, e.g. replay)")
     return name
 
 

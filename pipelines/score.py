@@ -16,6 +16,7 @@ from ahrsref.datasets.run import read_run
 from ahrsref.errors import InputError
 from ahrsref.eval.report import check_out_dir, write_outputs, write_summary
 from ahrsref.eval.score import ScoreResult, score
+from ahrsref.outputs import check_out
 
 
 @dataclass
@@ -28,11 +29,7 @@ class ScoreRunsResult:
 
 def _output_dirs(runs: list[str], estimate: str, reference: str, out: Path) -> list[Path]:
     """Where each run's outputs go, after refusing collisions and output inside a run folder."""
-    o = out.resolve()
-    for r in runs:
-        rd = Path(r).resolve()
-        if o == rd or rd in o.parents:
-            raise InputError(f"--out {out}: inside the run folder {r} (expected a folder of its own)")
+    check_out(out, "folder", runs=runs)
     names = [Path(r).resolve().name for r in runs]
     if len(runs) > 1 and len(set(names)) != len(names):
         dup = sorted({n for n in names if names.count(n) > 1})[0]
@@ -43,7 +40,7 @@ def _output_dirs(runs: list[str], estimate: str, reference: str, out: Path) -> l
     for d in dirs:
         check_out_dir(d, [f"{estimate}_vs_{reference}.zip"])
     if len(runs) > 1:
-        check_out_dir(out, ["summary.csv", "summary.md"])
+        check_out_dir(out, ["summary.csv", "summary.md"], folders=names)
     return dirs
 
 

@@ -63,6 +63,7 @@ import numpy as np
 from ahrsref.config import read_toml
 from ahrsref.errors import InputError
 from ahrsref.filters.ekf import EkfParams, check_params
+from ahrsref.outputs import check_out
 from ahrsref.pipelines.cluster import one_line
 from ahrsref.pipelines.inputs import json_safe, run_calibration
 
@@ -280,6 +281,8 @@ def read_done(path: Path) -> dict[str, dict[str, Any]]:
         except json.JSONDecodeError:
             continue
         if isinstance(row, dict) and {"key", "run_dir", "point", "score"} <= set(row):
+            if row["score"] is None:  # JSON has no inf: a failed row's score was written as null
+                row["score"] = math.inf
             done[row["key"]] = row
     return done
 
@@ -322,7 +325,8 @@ def sweep(tasks: list[dict[str, Any]], out_dir: Path, scheduler: str | None = No
         if fingerprint:
             stamp.write_text(json.dumps({"fingerprint": fingerprint}) + "\n", encoding="utf-8")
         if resume and log.exists():  # keep the valid rows only: a line cut by an interruption goes
-            log.write_text("".join(json.dumps(r) + "\n" for r in done.values()), encoding="utf-8")
+            log.write_text("".join(json.dumps(json_safe(r), allow_nan=False) + "\n" for r in done.values()),
+                           encoding="utf-8")
         by_key = {t["key"]: t for t in todo}
         futures = [client.submit(task_fn or run_task, t, key=t["key"], pure=True, retries=3) for t in todo]
         with log.open("a", encoding="utf-8") as fh:
@@ -332,7 +336,7 @@ def sweep(tasks: list[dict[str, Any]], out_dir: Path, scheduler: str | None = No
                 if row["key"] in done:
                     continue
                 done[row["key"]] = row
-                fh.write(json.dumps(json_safe(row)) + "\n")
+                fh.write(json.dumps(json_safe(row), allow_nan=False) + "\n")
                 fh.flush()
                 os.fsync(fh.fileno())
                 if on_row is not None:
@@ -410,14 +414,8 @@ def _check_runs(runs: list[str], reference: str, out: Path) -> None:
     """Every run, its calibration and its reference are checked before any work is sent out."""
     from ahrsref.datasets.run import read_attitude, read_run
 
-    for a in (out, *out.parents):
-        if a.exists() and not a.is_dir():
-            raise InputError(f"--out {out}: {a} is a file, expected a folder")
-    o = out.resolve()
+    check_out(out, "folder", runs=runs)
     for r in runs:
-        rd = Path(r).resolve()
-        if o == rd or rd in o.parents:
-            raise InputError(f"--out {out}: inside the run folder {r} (expected a folder of its own)")
         run = read_run(Path(r))
         if run.mag is None:
             raise InputError(f"{r}/mag.parquet: not found (the EKF needs a magnetometer for its heading)")
@@ -462,7 +460,7 @@ def write_tune_outputs(df: Any, summary: dict[str, Any], plan: TunePlan) -> list
     with staged_files(plan.out) as tmp:
         df.to_parquet(tmp / names[0], index=False)
         df.to_csv(tmp / names[1], index=False)
-        (tmp / names[2]).write_text(json.dumps(summary, indent=2, default=float) + "\n", encoding="utf-8")
+        (tmp / names[2]).write_text(json.dumps(json_safe(summary), indent=2, allow_nan=False) + "\n", encoding="utf-8")
         tune_plot(df, list(summary["importance"]) or plan.grid.names, tmp / names[3])
         (tmp / names[4]).write_text(tune_report_md(summary, plan.reference, plan.grid.objective), encoding="utf-8")
     return [plan.out / n for n in names]

@@ -35,6 +35,7 @@ import numpy as np
 
 from ahrsref.calibration.model import Calibration
 from ahrsref.calibration.streams import SensorStreams
+from ahrsref.datasets.validate import check_gyro_consistency
 from ahrsref.errors import InputError
 from ahrsref.smoother.heading import HeadingStart, bias_prior_sigma
 from ahrsref.smoother.params import SmootherParams
@@ -211,6 +212,7 @@ def prepare_part(streams: SensorStreams, params: SmootherParams, bias_start: np.
                  meta_calibrated: bool, heading_start: HeadingStart | None = None) -> PartSetup:
     """The part's `PartSetup` (see the module docs)."""
     has_field = streams.mag_b_ut is not None
+    check_gyro_consistency(streams.t_s, streams.omega_b_rad_s, streams.f_b_m_s2, streams.name)
     dip = check_accelerometer_sign(streams) if has_field else float("nan")
     t, fs = streams.t_s, streams.sample_rate_hz
     n_rest = leading_rest(t, streams.omega_b_rad_s, streams.f_b_m_s2, start_rest(params))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import stat
 from pathlib import Path
 
@@ -69,3 +70,52 @@ def test_staged_files_merge_and_failure(tmp_path: Path):
         raise ValueError
     assert (dest / "a.txt").read_text() == "new a"
     assert [x.name for x in tmp_path.iterdir()] == ["out"]
+
+
+def _dead_pid() -> int:
+    """The id of a process that has exited (and been reaped)."""
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen([sys.executable, "-c", "pass"])
+    proc.wait()
+    return proc.pid
+
+
+def test_the_next_write_removes_what_a_killed_writer_left(tmp_path: Path):
+    """kill -9 leaves .NAME.PID.XXXX.tmp files and folders and .NAME.old-PID copies; the next write
+    to the same place removes those of dead processes and keeps a live writer's."""
+    from ahrsref.atomic import clean_stale
+
+    dead = _dead_pid()
+    dest = tmp_path / "smoothed.parquet"
+    dest.write_text("current")
+    (tmp_path / f".smoothed.parquet.{dead}.abc123.tmp").write_text("half written")
+    (tmp_path / f".smoothed.parquet.{dead}.def456.tmp").mkdir()
+    (tmp_path / f".smoothed.parquet.{dead}.def456.tmp" / "x").write_text("x")
+    live = tmp_path / f".smoothed.parquet.{os.getpid()}.zzz.tmp"
+    live.write_text("a write in progress")
+    other = tmp_path / f".other.parquet.{dead}.abc.tmp"
+    other.write_text("not ours")
+    write_text(dest, "new")
+    assert dest.read_text() == "new"
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([dest.name, live.name, other.name])
+    assert clean_stale(dest) == []
+
+
+def test_a_swap_killed_halfway_gets_the_old_folder_back(tmp_path: Path):
+    """Killed between moving the old folder aside and the new one in: no folder, a .NAME.old-PID.
+    The next write to it restores the old one first, then replaces it as asked."""
+    dead = _dead_pid()
+    dest = tmp_path / "RUN"
+    old = tmp_path / f".RUN.old-{dead}"
+    old.mkdir()
+    (old / "meta.json").write_text("old")
+    (tmp_path / f".RUN.{dead}.q1.tmp").mkdir()  # the new one, half built
+    from ahrsref.atomic import clean_stale
+
+    clean_stale(dest)
+    assert (dest / "meta.json").read_text() == "old" and sorted(p.name for p in tmp_path.iterdir()) == ["RUN"]
+    with atomic_folder(dest) as tmp:
+        (tmp / "meta.json").write_text("new")
+    assert (dest / "meta.json").read_text() == "new" and sorted(p.name for p in tmp_path.iterdir()) == ["RUN"]
