@@ -21,6 +21,7 @@ import numpy as np
 import pandas as pd
 
 from ahrsref.datasets.run import Run
+from ahrsref.datasets.validate import QUAT_NORM_TOLERANCE
 from ahrsref.errors import InputError
 from ahrsref.geometry import attitude_enu_to_ned
 
@@ -66,7 +67,16 @@ def import_broad(path: str | os.PathLike[str]) -> Run:
     imu = pd.DataFrame({"t": t, "gx": gyr[:, 0], "gy": gyr[:, 1], "gz": gyr[:, 2],
                         "ax": acc[:, 0], "ay": acc[:, 1], "az": acc[:, 2]})
     mag_df = pd.DataFrame({"t": t, "mx": mag[:, 0], "my": mag[:, 1], "mz": mag[:, 2]})
+    mv = arrays["movement"]
+    if mv.dtype.kind not in "biuf" or not np.isin(mv.astype(np.float64), (0.0, 1.0)).all():
+        raise InputError(f"{src}: dataset 'movement' holds {mv.dtype} values other than 0/1 (expected booleans)")
     q_enu = arrays["opt_quat"].astype(np.float64)
+    norm = np.linalg.norm(q_enu, axis=1)
+    off = np.isfinite(norm) & (np.abs(norm - 1.0) > QUAT_NORM_TOLERANCE)
+    if off.any():  # the validation table says refuse, before any conversion normalises it
+        i = int(np.argmax(off))
+        raise InputError(f"{src}: dataset 'opt_quat' row {i} has norm {norm[i]:.6g} (expected unit quaternions, "
+                         f"within {QUAT_NORM_TOLERANCE:g}; NaN rows mark a lost reference)")
     q_ned = attitude_enu_to_ned(q_enu)  # NaN rows stay NaN
     ref = pd.DataFrame({"t": t, "qw": q_ned[:, 0], "qx": q_ned[:, 1], "qy": q_ned[:, 2],
                         "qz": q_ned[:, 3]})

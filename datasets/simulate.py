@@ -323,9 +323,10 @@ def _sixpos(duration: float, rng: np.random.Generator) -> Profile:
                    description="six-position static sequence, 20 s holds, 5 s moves")
 
 
-#: Peak memory of `simulate` (with the run's tables) per sample [bytes], measured with
-#: /usr/bin/time on a 1 h mission (see `check_fits`).
-SIM_BYTES_PER_SAMPLE = 2000
+#: Peak memory of `simulate` per sample [bytes] (see `check_fits`): `ahrsref simulate mission`
+#: peaked at 476 MB for 1 h (360k samples) and 330 MB for 10 min (/usr/bin/time -v), about
+#: 490 bytes a sample above a 300 MB base.
+SIM_BYTES_PER_SAMPLE = 500
 
 
 def physical_memory_bytes() -> int | None:

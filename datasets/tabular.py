@@ -249,6 +249,11 @@ def _scored_table(df: pd.DataFrame, m: MapReader, t: np.ndarray, source: str) ->
         return None
     col = m.column(ssec.get("column"), "[scored] column")
     s = _numeric(df, [col], source)[:, 0]
+    bad = ~np.isin(s, (0.0, 1.0))  # NaN included: an empty cell is no verdict, not "scored"
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise InputError(f"{source}: [scored] column {col!r} = {s[i]!r} at row {i} (expected 0/1 or true/false "
+                         "in every row)")
     return pd.DataFrame({"t": t, "scored": s != 0})
 
 

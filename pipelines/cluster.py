@@ -56,6 +56,22 @@ def check_memory_limit(memory_limit: str | None) -> str | None:
 
 
 @contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    """SIGINT ignored in this (main) thread's process while the block runs, then as it was."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
+@contextmanager
 def open_client(scheduler: str | None = None, workers: int | None = None,
                 memory_limit: str | None = None) -> Iterator[Any]:
     """A client to ``scheduler`` or to a new local cluster (see the module docs); closed on exit."""
@@ -73,9 +89,13 @@ def open_client(scheduler: str | None = None, workers: int | None = None,
             client = Client(scheduler_file=str(sched), timeout="20s") if sched.is_file() else \
                 Client(scheduler, timeout="20s")
         else:
-            cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
-                                   processes=True, dashboard_address=":0", silence_logs=logging.CRITICAL,
-                                   memory_limit=memory_limit or "auto")
+            # Ctrl-C goes to the whole process group: the worker processes start with SIGINT ignored
+            # (inherited), so only this process answers it (one line, exit 130), not every worker
+            # with a traceback; the cluster is closed on the way out
+            with _sigint_ignored():
+                cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+                                       processes=True, dashboard_address=":0", silence_logs=logging.CRITICAL,
+                                       memory_limit=memory_limit or "auto")
             client = Client(cluster)
     except (OSError, ValueError, TypeError, KeyError, AssertionError, TimeoutError) as exc:
         if cluster is not None:

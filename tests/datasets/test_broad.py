@@ -97,6 +97,35 @@ def test_broad_errors(tmp_path: Path, capsys):
         import_broad(good)
 
 
+@pytest.mark.parametrize(("dataset", "value", "words"), [
+    ("opt_quat", "scaled by 2", "row 0 has norm 2"),
+    ("movement", "yes/no words", "'movement' holds"),
+])
+def test_broad_values_the_validation_table_refuses(tmp_path: Path, dataset: str, value: str, words: str):
+    """opt_quat off unit norm is refused before the ENU -> NED conversion could normalise it; a
+    movement mask of words is no mask (astype(bool) made every sample scored)."""
+    src = tmp_path / "t.hdf5"
+    write_tiny_broad(src)
+    with h5py.File(src, "a") as f:
+        data = f[dataset][()]
+        del f[dataset]
+        if dataset == "opt_quat":
+            f.create_dataset(dataset, data=2.0 * data)
+        else:
+            f.create_dataset(dataset, data=np.where(data, "yes", "no").astype("S3"))
+    with pytest.raises(InputError, match=words):
+        import_broad(src)
+
+
+def test_a_broad_rate_in_the_wrong_unit_is_refused(tmp_path: Path):
+    src = tmp_path / "t.hdf5"
+    write_tiny_broad(src)
+    with h5py.File(src, "a") as f:
+        f.attrs["sampling_rate"] = 1e12
+    with pytest.raises(InputError, match="outside"):
+        import_broad(src)
+
+
 @pytest.mark.parametrize("trial", ["01_undisturbed_slow_rotation_A", "14_undisturbed_slow_translation_with_breaks_B"])
 def test_real_broad_trial(broad_dir: Path, tmp_path: Path, trial: str):
     src = broad_dir / f"{trial}.hdf5"
