@@ -249,12 +249,13 @@ def _scored_table(df: pd.DataFrame, m: MapReader, t: np.ndarray, source: str) ->
         return None
     col = m.column(ssec.get("column"), "[scored] column")
     s = _numeric(df, [col], source)[:, 0]
-    bad = ~np.isin(s, (0.0, 1.0))  # NaN included: an empty cell is no verdict, not "scored"
+    bad = ~np.isin(s, (0.0, 1.0)) & ~np.isnan(s)
     if bad.any():
         i = int(np.argmax(bad))
-        raise InputError(f"{source}: [scored] column {col!r} = {s[i]!r} at row {i} (expected 0/1 or true/false "
-                         "in every row)")
-    return pd.DataFrame({"t": t, "scored": s != 0})
+        raise InputError(f"{source}: [scored] column {col!r} = {float(s[i])!r} at row {i} (expected 0/1 or "
+                         "true/false)")
+    keep = ~np.isnan(s)  # an empty cell is no verdict (it counted as scored): the row leaves the mask, as a
+    return pd.DataFrame({"t": t[keep], "scored": s[keep] != 0})  # slower stream's empty cells leave it
 
 
 def _check_bodies(m: MapReader, bodies: dict[str, str]) -> None:

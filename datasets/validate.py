@@ -483,7 +483,30 @@ def validate_aiding(df: pd.DataFrame, name: str, source: str) -> pd.DataFrame:
         raise InputError(f"{source}: aiding stream has only a 't' column (expected t and a value)")
     df = drop_nan_rows(df, cols, source)
     check_time(df, source, warn_gaps=False, min_rows=1 if name == "position" else 2)  # one fix is a fix
+    if name in ("speed", "dvl"):
+        check_speeds(df, ("speed_m_s",) if name == "speed" else ("vx", "vy", "vz"), source, signed=name == "speed")
     return df.reset_index(drop=True)
+
+
+#: The fastest vehicle speed an aiding stream may carry [m/s] (as meta ``nominal_speed_m_s``).
+MAX_SPEED_M_S = 300.0
+
+
+def check_speeds(df: pd.DataFrame, columns: Sequence[str], source: str, signed: bool) -> None:
+    """Refuse speeds beyond `MAX_SPEED_M_S` and, for a forward ``speed``, a stream that runs
+    backwards most of the time it moves (a sign-flipped log: the speed correction would then
+    push the attitude the wrong way); InputError."""
+    v = df.loc[:, list(columns)].to_numpy(dtype=np.float64)
+    worst = float(np.abs(v).max()) if v.size else 0.0
+    if worst > MAX_SPEED_M_S:
+        raise InputError(f"{source}: {', '.join(columns)} reach {worst:.6g} m/s, expected at most "
+                         f"{MAX_SPEED_M_S:g} m/s (check the unit or the scale)")
+    if signed:
+        moving = v[np.abs(v[:, 0]) > 0.1, 0]
+        if moving.size >= 10 and float(np.mean(moving < 0)) > 0.9:
+            raise InputError(f"{source}: speed_m_s is negative in {100 * np.mean(moving < 0):.0f} % of the moving "
+                             "samples (expected the forward speed along body x; a sign-flipped log needs scale = -1 "
+                             "in the import map)")
 
 
 def validate_scored(df: pd.DataFrame, source: str) -> pd.DataFrame:

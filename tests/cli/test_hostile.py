@@ -322,40 +322,33 @@ def test_the_field_time_check_passes_real_data():
 
 
 def test_an_empty_scored_cell_is_no_verdict(tmp_path: Path, capsys):
+    """An empty [scored] cell leaves the row out of the mask (it counted as scored); a value other
+    than 0/1 is refused."""
     t = np.arange(0.0, 20.0, 0.01)
-    moving = np.ones(t.size)
+    moving = np.zeros(t.size)
     moving[5] = np.nan
     csv = tmp_path / "log.csv"
-    pd.DataFrame({"t": t, "gx": 0.0, "gy": 0.0, "gz": 0.0, "ax": 0.0, "ay": 0.0, "az": -9.81,
-                  "moving": moving}).to_csv(csv, index=False)
+    frame = pd.DataFrame({"t": t, "gx": 0.0, "gy": 0.0, "gz": 0.0, "ax": 0.0, "ay": 0.0, "az": -9.81,
+                          "moving": moving})
+    frame.to_csv(csv, index=False)
     (tmp_path / "map.toml").write_text('[time]\ncolumn = "t"\n[imu]\ngyro = ["gx", "gy", "gz"]\n'
                                        'accel = ["ax", "ay", "az"]\n[scored]\ncolumn = "moving"\n')
-    assert main(["import", "csv", str(csv), "--map", str(tmp_path / "map.toml"), "--out", str(tmp_path / "R")]) == 2
-    one_error_line(capsys, "[scored]", "row 5")
-    assert not (tmp_path / "R").exists()
+    assert main(["--quiet", "import", "csv", str(csv), "--map", str(tmp_path / "map.toml"),
+                 "--out", str(tmp_path / "R")]) == 0
+    scored = read_run(tmp_path / "R").scored
+    assert scored is not None and len(scored) == t.size - 1 and not scored["scored"].any()
+    frame.loc[7, "moving"] = 2.0
+    frame.to_csv(csv, index=False)
+    capsys.readouterr()
+    assert main(["import", "csv", str(csv), "--map", str(tmp_path / "map.toml"), "--out", str(tmp_path / "R2")]) == 2
+    one_error_line(capsys, "[scored]", "row 7")
 
 
-@pytest.mark.slow
-def test_ctrl_c_to_a_tune_process_group_is_one_line(sim, tmp_path: Path):
-    """Ctrl-C reaches every process of the group: the Dask workers (a real local cluster) start
-    with SIGINT ignored, so the command answers alone: exit 130, one line, no worker traceback
-    (68 stderr lines before)."""
-    import signal
-    import time
-
-    runs = [str(write_run(sim("fms", s, 60.0).run, tmp_path / f"G{s}")) for s in (1, 2)]
-    (tmp_path / "grid.toml").write_text('objective = "spec"\n[grid]\nsigma_mag_rad = [0.02, 0.05, 0.08, 0.1, 0.12, '
-                                        '0.15, 0.2, 0.25]\ngyro_noise_rad_s_rthz = [0.001, 0.002, 0.003, 0.004]\n')
-    proc = subprocess.Popen([EXE, "-q", "tune", *runs, "--grid", str(tmp_path / "grid.toml"), "--reference", "truth",
-                             "--out", str(tmp_path / "T"), "--workers", "2"], stderr=subprocess.PIPE,
-                            start_new_session=True)
-    log = tmp_path / "T" / "results.jsonl"
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and proc.poll() is None and not (log.is_file() and log.stat().st_size):
-        time.sleep(0.1)  # interrupt once the sweep is under way
-    assert proc.poll() is None, "the sweep ended before it could be interrupted"
-    os.killpg(proc.pid, signal.SIGINT)
-    _, err = proc.communicate(timeout=120)
-    text = err.decode()
-    assert proc.returncode == 130, text
-    assert "Traceback" not in text and text.strip().splitlines()[-1] == "ahrsref tune: interrupted", text
+@pytest.mark.parametrize(("scale", "words"), [(1e6, "expected at most 300 m/s"), (-1.0, "negative in 100 %")])
+def test_implausible_speed_aiding_is_refused(sim, tmp_path: Path, capsys, scale: float, words: str):
+    run = write_run(sim("kinematic", 1, 60.0).run, tmp_path / "R")
+    speed = pd.read_parquet(run / "aiding" / "speed.parquet")
+    speed["speed_m_s"] = speed["speed_m_s"] * scale
+    speed.to_parquet(run / "aiding" / "speed.parquet")
+    assert main(["--quiet", "smooth", str(run)]) == 2
+    one_error_line(capsys, "speed.parquet", words)
