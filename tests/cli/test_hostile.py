@@ -352,3 +352,32 @@ def test_implausible_speed_aiding_is_refused(sim, tmp_path: Path, capsys, scale:
     speed.to_parquet(run / "aiding" / "speed.parquet")
     assert main(["--quiet", "smooth", str(run)]) == 2
     one_error_line(capsys, "speed.parquet", words)
+
+
+@pytest.mark.slow
+def test_ctrl_c_to_a_tune_process_group_is_one_line(sim, tmp_path: Path):
+    """Ctrl-C reaches every process of the group: the Dask workers (a real local cluster) start
+    with SIGINT ignored, so the command answers alone: exit 130, one line, no worker traceback
+    (68 stderr lines before)."""
+    import signal
+    import time
+
+    runs = [str(write_run(sim("fms", s, 60.0).run, tmp_path / f"G{s}")) for s in (1, 2)]
+    (tmp_path / "grid.toml").write_text('objective = "spec"\n[grid]\nsigma_mag_rad = [0.02, 0.05, 0.08, 0.1, 0.12, '
+                                        '0.15, 0.2, 0.25]\ngyro_noise_rad_s_rthz = [0.001, 0.002, 0.003, 0.004]\n')
+    proc = subprocess.Popen([EXE, "-q", "tune", *runs, "--grid", str(tmp_path / "grid.toml"), "--reference", "truth",
+                             "--out", str(tmp_path / "T"), "--workers", "2"], stderr=subprocess.PIPE,
+                            start_new_session=True,
+                            # as an interactive shell starts it: a test run in the background inherits SIGINT
+                            # ignored (POSIX, no job control), and the command would then not see Ctrl-C at all
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    log = tmp_path / "T" / "results.jsonl"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None and not (log.is_file() and log.stat().st_size):
+        time.sleep(0.1)  # interrupt once the sweep is under way
+    assert proc.poll() is None, "the sweep ended before it could be interrupted"
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    text = err.decode()
+    assert proc.returncode == 130, text
+    assert "Traceback" not in text and text.strip().splitlines()[-1] == "ahrsref tune: interrupted", text
