@@ -43,14 +43,19 @@ __all__ = ["FILE_MODE", "FOLDER_MODE", "atomic_file", "atomic_folder", "clean_st
            "write_bytes", "write_text"]
 
 
+#: A dead writer's temporaries are removed only when at least this old [s]: a writer on another
+#: host of a shared file system has a process id this machine does not know.
+STALE_AGE_S = 600.0
+
+
 def _alive(pid: int) -> bool:
-    if pid == os.getpid():
-        return True
+    if pid == os.getpid() or pid > 2**22:  # no such pid here (Linux's pid_max is at most 2**22)
+        return pid == os.getpid()
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
-    except PermissionError:  # another user's live process
+    except (PermissionError, OverflowError, ValueError):  # another user's live process, or no pid at all
         return True
     return True
 
@@ -58,25 +63,35 @@ def _alive(pid: int) -> bool:
 def clean_stale(dest: Path) -> list[Path]:
     """Remove the temporaries a killed writer of ``dest`` left beside it (their process is gone);
     returns what was removed. A writer killed between moving the old ``dest`` aside and the new one
-    in left no ``dest``: its ``.NAME.old-PID`` is the last complete one and is put back instead."""
-    pattern = re.compile(rf"^\.{re.escape(dest.name)}\.(?:(\d+)\..*\.tmp|old-(\d+))$")
+    in left no ``dest``: its ``.NAME.old-PID`` (a real folder) is the last complete one and is put
+    back instead. Only the names this module makes match (``.NAME.PID.XXXXXXXX.tmp``, ``.NAME.old-PID``),
+    only those older than `STALE_AGE_S` are removed, and nothing here ever fails the write."""
+    import time
+
+    pattern = re.compile(rf"\.{re.escape(dest.name)}\.(?:(\d{{1,10}})\.[a-z0-9_]{{8}}\.tmp|old-(\d{{1,10}}))")
     removed: list[Path] = []
     try:
         entries = list(dest.parent.iterdir())
     except OSError:
         return removed
+    now = time.time()
     for p in entries:
-        m = pattern.match(p.name)
+        m = pattern.fullmatch(p.name)
         if m is None or _alive(int(m.group(1) or m.group(2))):
             continue
-        if m.group(2) and not dest.exists() and not dest.is_symlink():
-            p.rename(dest)
+        try:
+            if m.group(2) and p.is_dir() and not p.is_symlink() and not dest.exists() and not dest.is_symlink():
+                p.rename(dest)
+                continue
+            if now - p.lstat().st_mtime < STALE_AGE_S:
+                continue
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p)
+            else:
+                p.unlink()
+            removed.append(p)
+        except OSError:  # a racing cleaner, another user's file: best effort
             continue
-        if p.is_dir() and not p.is_symlink():
-            shutil.rmtree(p, ignore_errors=True)
-        else:
-            p.unlink(missing_ok=True)
-        removed.append(p)
     return removed
 
 

@@ -27,14 +27,20 @@ from ahrsref.errors import InputError
 #: What a run folder holds (DESIGN.md): no command writes over these but the run's own writer.
 RUN_ENTRIES = ("meta.json", "imu.parquet", "mag.parquet", "scored.parquet", "attitude", "aiding")
 
-__all__ = ["RUN_ENTRIES", "check_out", "run_folder_at_or_above"]
+__all__ = ["RUN_ENTRIES", "check_out", "is_run_folder", "run_folder_at_or_above"]
+
+
+def is_run_folder(path: Path) -> bool:
+    """``path`` holds a run: meta.json and imu.parquet (DESIGN.md's run folder), not just any
+    project's meta.json."""
+    return (path / "meta.json").is_file() and (path / "imu.parquet").exists()
 
 
 def run_folder_at_or_above(path: Path) -> Path | None:
-    """The nearest folder at or above ``path`` (resolved) that holds ``meta.json``, or None."""
+    """The nearest run folder (`is_run_folder`) at or above ``path`` (resolved), or None."""
     p = path.resolve()
     for a in (p, *p.parents):
-        if (a / "meta.json").is_file():
+        if is_run_folder(a):
             return a
     return None
 
@@ -47,24 +53,41 @@ def _writable_base(path: Path) -> Path:
     return Path("/")
 
 
+def _unsafe_character(text: str) -> str | None:
+    """The first character of ``text`` that breaks a one-line message or a listing: a control
+    character, a line or paragraph separator (letters of any script, NBSP and joiners are fine)."""
+    import unicodedata
+
+    return next((c for c in text if unicodedata.category(c) in ("Cc", "Zl", "Zp")), None)
+
+
 def check_out(out: str | os.PathLike[str], kind: Literal["file", "folder"], *, flag: str = "--out",
               runs: Iterable[str | os.PathLike[str]] = (), inside_run: str | os.PathLike[str] | None = None,
-              run_folder_ok: bool = False, suffix: str | None = None) -> Path:
+              any_run: bool = False, run_folder_ok: bool = False, suffix: str | None = None) -> Path:
     """``out`` as a Path once it is safe to write there as a ``kind`` (InputError otherwise).
 
     ``runs``: the run folders the command reads (never written into, unless ``inside_run``);
     ``inside_run``: the one run folder the output may sit in (not over one of its tables);
+    ``any_run``: any run folder may hold it, never over its tables (a calibration for another run);
     ``run_folder_ok``: a folder output may replace an existing run folder (simulate, import);
     ``suffix``: the file name's required ending (e.g. ``.json``).
     """
-    path = Path(out)
     text = os.fspath(out)
+    bad = _unsafe_character(text)
+    if bad is not None or text != text.strip():
+        what = f"the character {bad!r}" if bad is not None else "surrounding blanks"
+        raise InputError(f"{flag} {text!r}: the path has {what} (expected a plain path)")
+    path = Path(out)
     head = f"{flag} {text}"
-    if not text.strip() or path.name in ("", ".", "..") or path.resolve() == Path(path.resolve().anchor):
+    try:
+        resolved = path.resolve()
+    except (RuntimeError, OSError) as exc:  # a symlink loop
+        raise InputError(f"{head}: cannot be resolved ({exc})") from None
+    if not text or path.name in ("", ".", "..") or resolved == Path(resolved.anchor):
         raise InputError(f"{head}: names no {kind} of its own (expected a path such as ./NAME)")
-    if text != text.strip() or not text.isprintable():
-        raise InputError(f"{head!r}: the path has surrounding blanks or control characters (expected a plain path)")
-    resolved = path.resolve()
+    if path.is_symlink():
+        raise InputError(f"{head}: is a symbolic link (expected the {kind} itself: its writer replaces it "
+                         "beside the link)")
     for a in resolved.parents:
         if a.exists() and not a.is_dir():
             raise InputError(f"{head}: {a} is a file, expected a folder")
@@ -78,6 +101,7 @@ def check_out(out: str | os.PathLike[str], kind: Literal["file", "folder"], *, f
     above = run_folder_at_or_above(resolved)
     if above is not None:
         holders.add(above)
+    entries = {e.lower() for e in RUN_ENTRIES}  # case too: on a case-insensitive disk Meta.json is meta.json
     for r in sorted(holders):
         if resolved == r:
             if kind == "folder" and run_folder_ok and r not in read:
@@ -85,9 +109,9 @@ def check_out(out: str | os.PathLike[str], kind: Literal["file", "folder"], *, f
             raise InputError(f"{head}: is the run folder {r} (expected a {kind} of its own outside it)")
         if r not in resolved.parents:
             continue
-        if r == own:
+        if r == own or any_run:
             first = resolved.relative_to(r).parts[0]
-            if first in RUN_ENTRIES:
+            if first.lower() in entries:
                 raise InputError(f"{head}: would overwrite a table of the run ({first}; expected another name)")
             continue
         raise InputError(f"{head}: inside the run folder {r} (expected a {kind} outside it)")

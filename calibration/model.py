@@ -117,7 +117,7 @@ def _parse(cal: dict[str, Any], src: Path) -> Calibration:
             unit: str = "") -> np.ndarray:
         try:
             a = np.asarray(value, dtype=np.float64)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             a = np.zeros(0)
         if a.shape != shape or not np.isfinite(a).all():
             raise InputError(f"{src}: {name} must be finite numbers of shape {shape}")

@@ -66,14 +66,15 @@ def main(argv: Sequence[str] | None = None) -> int:
                         "this machine)", 2)
         except OSError as exc:  # the machine refused: permission, disk full, file-size limit, a vanished path
             where = f"{exc.filename}: " if exc.filename else ""
-            return _say(args.command, f"error: {where}{exc.strerror or exc} (nothing was written)", 2)
+            return _say(args.command, f"error: {where}{exc.strerror or exc}", 2)
     return code
 
 
 def _say(command: str, text: str, code: int) -> int:
-    """One line on stderr; the exit code."""
+    """One line on stderr (control characters escaped: a path with a newline stays one line); the code."""
+    line = "".join(c if c.isprintable() or c == " " else repr(c)[1:-1] for c in f"ahrsref {command}: {text}")
     try:
-        print(f"ahrsref {command}: {text}", file=sys.stderr)
+        print(line, file=sys.stderr)
     except OSError:  # stderr itself is gone
         pass
     return code

@@ -265,6 +265,7 @@ def margin_rows(t: np.ndarray, lo: float, hi: float) -> tuple[int, int]:
 def check_name(name: str, kind: str) -> str:
     """A table name usable as a file name (letters, digits, ``_ . -``)."""
     if not isinstance(name, str) or not _NAME_RE.fullmatch(name) or len(name) > 100:
+        name = str(name)
         raise InputError(f"{kind} name {name[:40]!r}{'...' if len(name) > 40 else ''} is not usable as a file "
                          "name (letters, digits, _ . -; at most 100)")
     return name

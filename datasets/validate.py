@@ -209,6 +209,8 @@ def check_imu_unit_values(rate: np.ndarray, acc_norm: np.ndarray, source: str) -
 GYRO_CHECK_WINDOW_S = 0.5
 GYRO_CHECK_END_S = 0.05
 GYRO_CHECK_MIN_DEG = 3.0
+#: ... and windows in which it turned less than this [deg] give the gyro's bias across it.
+GYRO_STEADY_DEG = 0.5
 #: Scales tried on the gyro: as given, given in deg/s, given in rad/s but divided by 57.3.
 GYRO_SCALES = {"rad/s": 1.0, "deg/s": math.pi / 180.0, "rad/s divided by 57.3": 180.0 / math.pi}
 
@@ -231,6 +233,15 @@ def _rotate_back(u: np.ndarray, r: np.ndarray) -> np.ndarray:
                       dtype=np.float64)
 
 
+def _bias_across(rate: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """The constant b minimising sum |P_u (rate - b)|^2, P_u = I - u u^T (the part of b along
+    every u is not seen, and left 0)."""
+    proj = np.eye(3)[None] - u[:, :, None] * u[:, None, :]
+    a, y = proj.sum(axis=0), np.einsum("nij,nj->i", proj, rate)
+    b, *_ = np.linalg.lstsq(a, y, rcond=1e-6)
+    return np.asarray(b, dtype=np.float64)
+
+
 def gyro_scale_misfits(t: np.ndarray, omega: np.ndarray, directions: Sequence[tuple[np.ndarray, np.ndarray]],
                        max_windows: int = 4000) -> tuple[dict[str, float], int]:
     """({scale name: median misfit [deg]}, windows used): how well the gyro, scaled by each of
@@ -241,13 +252,17 @@ def gyro_scale_misfits(t: np.ndarray, omega: np.ndarray, directions: Sequence[tu
     if n < 4:
         return {}, 0
     dt = np.diff(t)
-    fs = 1.0 / float(np.median(dt))
+    med = float(np.median(dt))
+    if not (math.isfinite(med) and med > 0) or omega.shape != (n, 3):  # check_time_values names it
+        return {}, 0
+    fs = 1.0 / med
     w, e = max(2, round(GYRO_CHECK_WINDOW_S * fs)), max(1, round(GYRO_CHECK_END_S * fs))
     if n <= w + 2 * e + 1:
         return {}, 0
     s0 = np.arange(e, n - w - e, max(1, (n - w - 2 * e) // max_windows))
     rot = np.vstack([np.zeros((1, 3)), np.cumsum(omega[:-1] * dt[:, None], axis=0)])  # omega_k covers [t_k, t_k+1]
     r = rot[s0 + w] - rot[s0]
+    span = (t[s0 + w] - t[s0])[:, None]
     miss: dict[str, list[np.ndarray]] = {k: [] for k in GYRO_SCALES}
     used = 0
     for vec, ok in directions:
@@ -256,6 +271,12 @@ def gyro_scale_misfits(t: np.ndarray, omega: np.ndarray, directions: Sequence[tu
         u0, u1 = (_unit(c[i + e] - c[i - e]) for i in (s0, s0 + w))  # each end's mean direction
         ok0, ok1 = ((cok[i + e] - cok[i - e]) == 0 for i in (s0, s0 + w))
         observed = _angle_deg(u0, u1)
+        # a constant gyro bias turns nothing: where the direction stayed put, the rate across it is
+        # bias (a turn about the direction itself does not move it); fitted over those windows and
+        # removed, else an uncalibrated MEMS offset of a few deg/s would read as deg/s
+        steady = ok0 & ok1 & (observed < GYRO_STEADY_DEG)
+        bias = _bias_across(r[steady] / span[steady], u0[steady]) if steady.sum() >= 10 else np.zeros(3)
+        r = r - bias * span
         pred = {k: _rotate_back(u0, f * r) for k, f in GYRO_SCALES.items()}
         # the direction turned, or the gyro as given says it did: each hypothesis must then agree
         sel = ok0 & ok1 & ((observed > GYRO_CHECK_MIN_DEG) | (_angle_deg(u0, pred["rad/s"]) > GYRO_CHECK_MIN_DEG))
@@ -596,7 +617,10 @@ def _check_meta_number(key: str, val: Any, spec: MetaNumber, source: str) -> Non
     if spec.size and (not isinstance(val, list) or len(val) != spec.size):
         raise InputError(f"{source}: {key} = {val!r}, expected a list of {spec.size} numbers, each in {rng}")
     for x in vals:
-        ok = _is_real(x) and math.isfinite(x) and (spec.lo <= x <= spec.hi or (spec.zero_ok and x == 0))
+        try:
+            ok = _is_real(x) and math.isfinite(x) and (spec.lo <= x <= spec.hi or (spec.zero_ok and x == 0))
+        except OverflowError:  # an integer of 400 digits
+            ok = False
         if not ok:
             what = f"a number in {rng}" if not spec.size else f"a list of {spec.size} numbers, each in {rng}"
             raise InputError(f"{source}: {key} = {val!r}, expected {what}")

@@ -49,7 +49,18 @@ def default_blueprint() -> Any:
 
 
 def write_recording(res: Any, path: Path) -> Path:
-    """Write ``res`` (a `ScoreResult`) to ``path`` (.rrd)."""
+    """Write ``res`` (a `ScoreResult`) to ``path`` (.rrd). rerun's file writer failing (a file-size
+    limit, a full disk: "File-writer thread shut down prematurely") is an OSError naming the file."""
+    import errno
+
+    try:
+        return _write_recording(res, path)
+    except RuntimeError as exc:
+        raise OSError(errno.EIO, f"rerun could not write the recording ({str(exc).splitlines()[0]}; a "
+                      "file-size limit or a full disk?)", str(path)) from None
+
+
+def _write_recording(res: Any, path: Path) -> Path:
     import rerun as rr
 
     from ahrsref.geometry import quat_to_euler_zyx

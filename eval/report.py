@@ -188,8 +188,8 @@ def check_out_dir(out_dir: Path, res_names: list[str], folders: list[str] | None
     if not out_dir.is_dir():
         return
     ours = {*OUTPUT_NAMES, *res_names, *(folders or [])}
-    foreign = sorted(p.name for p in out_dir.iterdir() if not p.name.startswith(".") and p.name not in ours
-                     and not fnmatch.fnmatch(p.name, "*_vs_*.zip"))
+    foreign = sorted(p.name for p in out_dir.iterdir()  # hidden ones too (.git): the folder is replaced
+                     if p.name not in ours and not fnmatch.fnmatch(p.name, "*_vs_*.zip"))
     metrics = out_dir / "metrics.json"
     if metrics.exists() and not _is_score_metrics(metrics):
         foreign.insert(0, "metrics.json (not a score's)")

@@ -112,8 +112,8 @@ def check_calibration_paths(run_dir: Path, out: Path, plots: Path) -> None:
             raise InputError(f"--plots {plots}: holds files calibrate did not write ({', '.join(other[:3])}); "
                              "expected a new folder or one of earlier calibration plots")
     # and what every command's outputs are checked for (another run's folder, permission, ...)
-    check_out(out, "file", runs=[run_dir], inside_run=run_dir, suffix=".json")
-    check_out(plots, "folder", flag="--plots", runs=[run_dir], inside_run=run_dir)
+    check_out(out, "file", runs=[run_dir], any_run=True, suffix=".json")  # e.g. a tumble's, into the vehicle run
+    check_out(plots, "folder", flag="--plots", runs=[run_dir], any_run=True)
 
 
 def write_calibration(result: CalibrationResult, raw_ut: np.ndarray, out: Path, plots: Path,

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from ahrsref.datasets.run import Run, read_run, write_run
-from ahrsref.eval.report import write_outputs
+from ahrsref.eval.report import check_out_dir, write_outputs
 from ahrsref.eval.score import ScoreResult, score
 from ahrsref.outputs import check_out
 from ahrsref.pipelines.calibrate import CalibrateRunResult, calibrate_run
@@ -65,6 +65,7 @@ def demo_markdown(cal: CalibrateRunResult, smoothed: SmoothRunResult, report: Pa
 def demo(out: str | os.PathLike[str], seed: int = 0) -> DemoResult:
     """Run the demo into ``out`` (see the module docs)."""
     out_dir = check_out(out, "folder")
+    check_out_dir(out_dir / "report", [], folders=["calibration"])  # a report folder the user filled stays
     run_dir = write_run(simulate_run("fms", seed=seed, condition="I").run, out_dir / "run")
     run = read_run(run_dir)  # read back: the folder is valid by the contract
     cal_run = write_run(simulate_run("tumble", seed=seed + 1).run, out_dir / "calibration_run")

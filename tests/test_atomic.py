@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import stat
+import time
 from pathlib import Path
 
 import pytest
@@ -90,16 +91,25 @@ def test_the_next_write_removes_what_a_killed_writer_left(tmp_path: Path):
     dead = _dead_pid()
     dest = tmp_path / "smoothed.parquet"
     dest.write_text("current")
-    (tmp_path / f".smoothed.parquet.{dead}.abc123.tmp").write_text("half written")
-    (tmp_path / f".smoothed.parquet.{dead}.def456.tmp").mkdir()
-    (tmp_path / f".smoothed.parquet.{dead}.def456.tmp" / "x").write_text("x")
-    live = tmp_path / f".smoothed.parquet.{os.getpid()}.zzz.tmp"
+    (tmp_path / f".smoothed.parquet.{dead}.abc12345.tmp").write_text("half written")
+    (tmp_path / f".smoothed.parquet.{dead}.def45678.tmp").mkdir()
+    (tmp_path / f".smoothed.parquet.{dead}.def45678.tmp" / "x").write_text("x")
+    live = tmp_path / f".smoothed.parquet.{os.getpid()}.zzzzzzzz.tmp"
     live.write_text("a write in progress")
-    other = tmp_path / f".other.parquet.{dead}.abc.tmp"
+    other = tmp_path / f".other.parquet.{dead}.abc12345.tmp"
     other.write_text("not ours")
+    sibling = tmp_path / f".smoothed.parquet.2024.{dead}.abcd1234.tmp"  # a write of smoothed.parquet.2024
+    sibling.write_text("another destination's")
+    recent = tmp_path / f".smoothed.parquet.{dead}.recent12.tmp"
+    recent.write_text("maybe a writer on another host")
+    old = time.time() - 3600.0
+    for p in tmp_path.iterdir():
+        if p != recent:
+            os.utime(p, (old, old))
     write_text(dest, "new")
     assert dest.read_text() == "new"
-    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([dest.name, live.name, other.name])
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([dest.name, live.name, other.name, sibling.name,
+                                                                 recent.name])
     assert clean_stale(dest) == []
 
 
@@ -111,7 +121,9 @@ def test_a_swap_killed_halfway_gets_the_old_folder_back(tmp_path: Path):
     old = tmp_path / f".RUN.old-{dead}"
     old.mkdir()
     (old / "meta.json").write_text("old")
-    (tmp_path / f".RUN.{dead}.q1.tmp").mkdir()  # the new one, half built
+    half = tmp_path / f".RUN.{dead}.q1w2e3r4.tmp"  # the new one, half built
+    half.mkdir()
+    os.utime(half, (time.time() - 3600.0,) * 2)
     from ahrsref.atomic import clean_stale
 
     clean_stale(dest)
