@@ -52,7 +52,9 @@ def write_recording(res: Any, path: Path) -> Path:
     """Write ``res`` (a `ScoreResult`) to ``path`` (.rrd). rerun's file writer failing (a file-size
     limit, a full disk: "File-writer thread shut down prematurely") is an OSError naming the file."""
     import errno
+    import os
 
+    os.environ.setdefault("RUST_LOG", "off")  # rerun's own log lines: its failure is raised here instead
     try:
         return _write_recording(res, path)
     except RuntimeError as exc:

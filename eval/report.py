@@ -218,7 +218,10 @@ def write_outputs(res: ScoreResult, out_dir: Path, extra_md: list[str] | None = 
         plots = [tmp / name for name in SCORE_PLOT_NAMES]
         wait_for_plots = _beside(score_plots, res, tmp)  # drawn on the other core meanwhile
         try:
-            write_recording(res, tmp / "recording.rrd")
+            try:
+                write_recording(res, tmp / "recording.rrd")
+            except OSError as exc:  # name the destination, not the temporary
+                raise OSError(exc.errno, exc.strerror, str(out_dir / "recording.rrd")) from None
             write_evo_zip(res, tmp / f"{res.estimate}_vs_{res.reference}.zip")
         finally:
             wait_for_plots()

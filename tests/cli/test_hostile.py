@@ -430,3 +430,22 @@ def test_ctrl_c_to_a_tune_process_group_is_one_line(sim, tmp_path: Path):
     text = err.decode()
     assert proc.returncode == 130, text
     assert "Traceback" not in text and text.strip().splitlines()[-1] == "ahrsref tune: interrupted", text
+
+
+def test_a_file_size_limit_is_one_line_and_leaves_nothing(sim, tmp_path: Path):
+    """RLIMIT_FSIZE (applies to root too): the recording outgrows it; rerun's writer stops, and the
+    command says so in one line naming the destination, exit 2, no output folder, no temporary."""
+    import resource
+
+    run = write_run(sim("fms", 4, 60.0, ekf=True).run, tmp_path / "R")
+    out = tmp_path / "o"
+
+    def limit() -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (200_000, 200_000))
+
+    r = subprocess.run([EXE, "-q", "score", str(run), "--estimate", "ekf", "--reference", "truth", "--out", str(out)],
+                       capture_output=True, text=True, preexec_fn=limit, check=False)
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert "o/recording.rrd" in lines[0] and "file-size limit" in lines[0]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["R"]
