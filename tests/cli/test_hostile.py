@@ -120,6 +120,11 @@ def test_simulate_out_dot_and_a_file_on_the_way(tmp_path: Path, capsys, monkeypa
     assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]
 
 
+def test_score_out_root_is_refused_before_any_work(run_dir: Path, capsys):
+    assert main(["--quiet", "score", str(run_dir), "--estimate", "truth", "--reference", "truth", "--out", "/"]) == 2
+    one_error_line(capsys, "--out /", "names no folder of its own")
+
+
 def test_calibrate_never_writes_over_another_runs_tables(sim, run_dir: Path, tmp_path: Path, capsys):
     other = write_run(sim("static", 2, 20.0).run, tmp_path / "OTHER")
     before = tree_digest(other)

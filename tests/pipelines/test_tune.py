@@ -61,6 +61,20 @@ def test_any_exception_is_a_row_and_resume_keeps_failed_rows(tune_runs, grid_fil
     log.write_text(json.dumps({**row, "score": None}) + "\n" + json.dumps({**lost, "score": 1.0, "error": ""}) + "\n")
     kept = _earlier_rows(log, tmp_path / "sweep.json", tmp_path, True, False, None)
     assert set(kept) == {tasks[0]["key"], tasks[1]["key"]}
+    assert kept[tasks[0]["key"]]["score"] == math.inf  # JSON's null read back as the failed row's inf
+    # the summary of rows with failed points is strict JSON (no NaN or Infinity literals), and the
+    # same before and after a resume (inf both times: the parameter importance does not move)
+    from ahrsref.pipelines.inputs import json_safe
+    from ahrsref.pipelines.tune import summarise
+
+    rows = [row, {**lost, "score": 1.0, "error": "", "samples": 10}]
+    again = summarise(list(kept.values()), grid.names)
+    first = summarise(rows, grid.names)
+    json.loads(json.dumps(json_safe(first), allow_nan=False), parse_constant=lambda c: pytest.fail(f"{c} in JSON"))
+    def strict(summary: dict) -> str:
+        return json.dumps(json_safe(summary), allow_nan=False, sort_keys=True)
+
+    assert strict(again) == strict(first)
     retried = _earlier_rows(log, tmp_path / "sweep.json", tmp_path, True, True, None)
     assert set(retried) == {tasks[1]["key"]}
 
