@@ -10,8 +10,10 @@ included) the temporary is removed and the destination is as it was.
   every table of a run), not ``tempfile.mkstemp``'s ``0o600``.
   `write_bytes` / `write_text` are the one-call forms.
 * `atomic_folder(path)`: yields an empty temporary sibling folder; on success
-  the old folder (if any) is renamed aside, the new one renamed into place and
-  the old one removed. A failure of the second rename puts the old one back.
+  it and the old folder (if any) swap places in one step (`exchange`, Linux's
+  renameat2) and the old one is removed. Where that call does not exist the
+  old folder is renamed aside and the new one into place (a failure of the
+  second rename puts the old one back).
   The folder ends with mode ``0o755``.
 * `staged_files(path)`: yields an empty temporary sibling folder; on success
   each file in it is moved into ``path`` (created if needed), replacing a file
@@ -137,9 +139,31 @@ def _temp_sibling(dest: Path) -> Path:
     return tmp
 
 
+def exchange(a: Path, b: Path) -> bool:
+    """Swap the paths ``a`` and ``b`` in one step (Linux ``renameat2(RENAME_EXCHANGE)``); False
+    where the system has no such call (the caller then renames twice)."""
+    import ctypes
+    import errno
+
+    try:
+        fn = ctypes.CDLL(None, use_errno=True).renameat2
+    except (OSError, AttributeError):
+        return False
+    at_fdcwd, rename_exchange = -100, 2
+    if fn(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange) == 0:
+        return True
+    err = ctypes.get_errno()
+    if err in (errno.ENOSYS, errno.EINVAL, errno.EOPNOTSUPP):  # old kernel, or a file system without it
+        return False
+    raise OSError(err, os.strerror(err), str(b))
+
+
 def _swap_in(tmp: Path, dest: Path) -> None:
     if not dest.exists():
         tmp.rename(dest)
+        return
+    if exchange(tmp, dest):  # no moment without a dest: the old one is now at tmp
+        shutil.rmtree(tmp, ignore_errors=True)
         return
     old = dest.with_name(f".{dest.name}.old-{os.getpid()}")
     if old.exists():

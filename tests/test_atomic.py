@@ -131,3 +131,32 @@ def test_a_swap_killed_halfway_gets_the_old_folder_back(tmp_path: Path):
     with atomic_folder(dest) as tmp:
         (tmp / "meta.json").write_text("new")
     assert (dest / "meta.json").read_text() == "new" and sorted(p.name for p in tmp_path.iterdir()) == ["RUN"]
+
+
+def test_replacing_a_folder_is_one_step_where_the_system_swaps(tmp_path: Path, monkeypatch):
+    """On Linux the new folder and the old one exchange places (renameat2): no rename aside, so no
+    moment without the folder. Elsewhere the two renames remain."""
+    import sys
+
+    from ahrsref import atomic
+
+    dest = tmp_path / "RUN"
+    dest.mkdir()
+    (dest / "meta.json").write_text("old")
+    calls = []
+    real = Path.rename
+    def spy(self: Path, target: Path) -> Path:
+        calls.append((self.name, str(target)))
+        return real(self, target)
+
+    monkeypatch.setattr(Path, "rename", spy)
+    with atomic_folder(dest) as tmp:
+        (tmp / "meta.json").write_text("new")
+    assert (dest / "meta.json").read_text() == "new" and sorted(p.name for p in tmp_path.iterdir()) == ["RUN"]
+    a, b = tmp_path / "a", tmp_path / "b"
+    a.mkdir()
+    b.mkdir()
+    (a / "x").write_text("a")
+    if sys.platform.startswith("linux") and atomic.exchange(a, b):  # the call exists here
+        assert (b / "x").read_text() == "a" and not (a / "x").exists()
+        assert calls == [], calls  # the folder was swapped in, not renamed aside and back
