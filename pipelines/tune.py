@@ -367,7 +367,8 @@ def summarise(rows: list[dict[str, Any]], names: list[str]) -> dict[str, Any]:
     for n in names:
         col = n
         if col in df and df[col].nunique() > 1:
-            importance[n] = float(df.groupby(col)["score"].mean().std())
+            finite = df["score"].where(np.isfinite(df["score"].to_numpy(dtype=float)))  # failed points (inf) out
+            importance[n] = float(finite.groupby(df[col]).mean().std())
     return {"tasks": len(df), "points": int(per_point.shape[0]), "runs": int(df["run_dir"].nunique()),
             "best_mean": {"point": int(best_mean["point"]), "mean_score": float(best_mean["mean"]),
                           "worst_score": float(best_mean["max"]), "params": params_of(int(best_mean["point"]))},
