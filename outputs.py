@@ -61,17 +61,9 @@ def _unsafe_character(text: str) -> str | None:
     return next((c for c in text if unicodedata.category(c) in ("Cc", "Zl", "Zp")), None)
 
 
-def check_out(out: str | os.PathLike[str], kind: Literal["file", "folder"], *, flag: str = "--out",
-              runs: Iterable[str | os.PathLike[str]] = (), inside_run: str | os.PathLike[str] | None = None,
-              any_run: bool = False, run_folder_ok: bool = False, suffix: str | None = None) -> Path:
-    """``out`` as a Path once it is safe to write there as a ``kind`` (InputError otherwise).
-
-    ``runs``: the run folders the command reads (never written into, unless ``inside_run``);
-    ``inside_run``: the one run folder the output may sit in (not over one of its tables);
-    ``any_run``: any run folder may hold it, never over its tables (a calibration for another run);
-    ``run_folder_ok``: a folder output may replace an existing run folder (simulate, import);
-    ``suffix``: the file name's required ending (e.g. ``.json``).
-    """
+def _plain_path(out: str | os.PathLike[str], kind: str, flag: str) -> tuple[Path, Path, str]:
+    """(path, resolved, message head) of ``out`` once its text and the folders on its way are
+    sound: no control characters, a name of its own, no link, no file on the way, the right kind."""
     text = os.fspath(out)
     bad = _unsafe_character(text)
     if bad is not None or text != text.strip():
@@ -95,6 +87,12 @@ def check_out(out: str | os.PathLike[str], kind: Literal["file", "folder"], *, f
         raise InputError(f"{head}: is a folder, expected a file")
     if kind == "folder" and path.exists() and not path.is_dir():
         raise InputError(f"{head}: is a file, expected a folder")
+    return path, resolved, head
+
+
+def _outside_runs(resolved: Path, head: str, kind: str, runs: Iterable[str | os.PathLike[str]],
+                  inside_run: str | os.PathLike[str] | None, any_run: bool, run_folder_ok: bool) -> None:
+    """Refuse ``resolved`` inside a run folder (see `check_out`'s arguments)."""
     own = Path(inside_run).resolve() if inside_run is not None else None
     holders = {Path(r).resolve() for r in runs}
     read = set(holders)
@@ -115,6 +113,21 @@ def check_out(out: str | os.PathLike[str], kind: Literal["file", "folder"], *, f
                 raise InputError(f"{head}: would overwrite a table of the run ({first}; expected another name)")
             continue
         raise InputError(f"{head}: inside the run folder {r} (expected a {kind} outside it)")
+
+
+def check_out(out: str | os.PathLike[str], kind: Literal["file", "folder"], *, flag: str = "--out",
+              runs: Iterable[str | os.PathLike[str]] = (), inside_run: str | os.PathLike[str] | None = None,
+              any_run: bool = False, run_folder_ok: bool = False, suffix: str | None = None) -> Path:
+    """``out`` as a Path once it is safe to write there as a ``kind`` (InputError otherwise).
+
+    ``runs``: the run folders the command reads (never written into, unless ``inside_run``);
+    ``inside_run``: the one run folder the output may sit in (not over one of its tables);
+    ``any_run``: any run folder may hold it, never over its tables (a calibration for another run);
+    ``run_folder_ok``: a folder output may replace an existing run folder (simulate, import);
+    ``suffix``: the file name's required ending (e.g. ``.json``).
+    """
+    path, resolved, head = _plain_path(out, kind, flag)
+    _outside_runs(resolved, head, kind, runs, inside_run, any_run, run_folder_ok)
     if suffix is not None and path.suffix.lower() != suffix:
         raise InputError(f"{head}: expected a file name ending in {suffix}")
     base = _writable_base(resolved.parent)  # every writer builds its output beside the destination

@@ -28,6 +28,27 @@ from ahrsref.geometry import attitude_enu_to_ned
 _DATASETS = ("imu_gyr", "imu_acc", "imu_mag", "opt_quat", "movement")
 
 
+def _check_arrays(arrays: dict[str, np.ndarray], fs: float, src: Path) -> None:
+    """The trial's datasets: shapes, the rate, a 0/1 movement mask and unit quaternions, checked
+    before any conversion (which would normalise a scaled opt_quat)."""
+    n = len(arrays["imu_gyr"])
+    for k, a in arrays.items():
+        want = (n,) if k == "movement" else (n, 4 if k == "opt_quat" else 3)
+        if a.shape != want:
+            raise InputError(f"{src}: dataset {k!r} has shape {a.shape}, expected {want}")
+    if not np.isfinite(fs) or fs <= 0:
+        raise InputError(f"{src}: sampling_rate {fs!r}, expected a positive rate in Hz")
+    mv = arrays["movement"]
+    if mv.dtype.kind not in "biuf" or not np.isin(mv.astype(np.float64), (0.0, 1.0)).all():
+        raise InputError(f"{src}: dataset 'movement' holds {mv.dtype} values other than 0/1 (expected booleans)")
+    norm = np.linalg.norm(arrays["opt_quat"].astype(np.float64), axis=1)
+    off = np.isfinite(norm) & (np.abs(norm - 1.0) > QUAT_NORM_TOLERANCE)
+    if off.any():
+        i = int(np.argmax(off))
+        raise InputError(f"{src}: dataset 'opt_quat' row {i} has norm {norm[i]:.6g} (expected unit quaternions, "
+                         f"within {QUAT_NORM_TOLERANCE:g}; NaN rows mark a lost reference)")
+
+
 def import_broad(path: str | os.PathLike[str]) -> Run:
     """Read one BROAD ``.hdf5`` trial; the result is validated."""
     import h5py
@@ -55,28 +76,14 @@ def import_broad(path: str | os.PathLike[str]) -> Run:
         info = f.attrs.get("info", "")
         info = info.decode() if isinstance(info, bytes) else str(info)
     n = len(arrays["imu_gyr"])
-    for k, a in arrays.items():
-        want = (n,) if k == "movement" else (n, 4 if k == "opt_quat" else 3)
-        if a.shape != want:
-            raise InputError(f"{src}: dataset {k!r} has shape {a.shape}, expected {want}")
-    if not np.isfinite(fs) or fs <= 0:
-        raise InputError(f"{src}: sampling_rate {fs!r}, expected a positive rate in Hz")
+    _check_arrays(arrays, fs, src)
 
     t = np.arange(n, dtype=np.float64) / fs
     gyr, acc, mag = arrays["imu_gyr"], arrays["imu_acc"], arrays["imu_mag"]
     imu = pd.DataFrame({"t": t, "gx": gyr[:, 0], "gy": gyr[:, 1], "gz": gyr[:, 2],
                         "ax": acc[:, 0], "ay": acc[:, 1], "az": acc[:, 2]})
     mag_df = pd.DataFrame({"t": t, "mx": mag[:, 0], "my": mag[:, 1], "mz": mag[:, 2]})
-    mv = arrays["movement"]
-    if mv.dtype.kind not in "biuf" or not np.isin(mv.astype(np.float64), (0.0, 1.0)).all():
-        raise InputError(f"{src}: dataset 'movement' holds {mv.dtype} values other than 0/1 (expected booleans)")
     q_enu = arrays["opt_quat"].astype(np.float64)
-    norm = np.linalg.norm(q_enu, axis=1)
-    off = np.isfinite(norm) & (np.abs(norm - 1.0) > QUAT_NORM_TOLERANCE)
-    if off.any():  # the validation table says refuse, before any conversion normalises it
-        i = int(np.argmax(off))
-        raise InputError(f"{src}: dataset 'opt_quat' row {i} has norm {norm[i]:.6g} (expected unit quaternions, "
-                         f"within {QUAT_NORM_TOLERANCE:g}; NaN rows mark a lost reference)")
     q_ned = attitude_enu_to_ned(q_enu)  # NaN rows stay NaN
     ref = pd.DataFrame({"t": t, "qw": q_ned[:, 0], "qx": q_ned[:, 1], "qy": q_ned[:, 2],
                         "qz": q_ned[:, 3]})

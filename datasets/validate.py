@@ -18,6 +18,7 @@ import numpy as np
 import pandas as pd
 
 from ahrsref.errors import AhrsrefWarning, InputError
+from ahrsref.timeseries import window_mean
 
 #: Columns of each table kind (DESIGN.md).
 IMU_COLUMNS = ("t", "gx", "gy", "gz", "ax", "ay", "az")
@@ -317,15 +318,6 @@ MAG_TIME_MISFIT_OK = 0.3
 MAG_TIME_MIN_DEG_S = 0.5
 
 
-def _box_means(t: np.ndarray, x: np.ndarray, centres: np.ndarray, half: float) -> np.ndarray:
-    """(M, 3) means of ``x`` over [c - half, c + half] for each centre (NaN where none)."""
-    c = np.vstack([np.zeros((1, x.shape[1])), np.cumsum(x, axis=0)])
-    lo, hi = np.searchsorted(t, centres - half), np.searchsorted(t, centres + half)
-    n = (hi - lo)[:, None]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.asarray(np.where(n > 0, (c[hi] - c[lo]) / np.maximum(n, 1), np.nan), dtype=np.float64)
-
-
 def mag_time_misfit(t: np.ndarray, omega: np.ndarray, t_mag: np.ndarray, mag: np.ndarray,
                     offset_s: float, grid_hz: float = MAG_TIME_GRIDS_HZ[0]) -> tuple[float, int]:
     """(normalised misfit, points used) of the field read ``offset_s`` late against the gyro.
@@ -341,8 +333,8 @@ def mag_time_misfit(t: np.ndarray, omega: np.ndarray, t_mag: np.ndarray, mag: np
     if tg.size < 40:
         return float("nan"), 0
     half = 0.5 * step
-    m = _box_means(t_mag, mag, tg - offset_s, half)
-    w = _box_means(t, omega, tg, half)
+    m = window_mean(mag, t_mag, tg - offset_s, half)
+    w = window_mean(omega, t, tg, half)
     dm = np.full_like(m, np.nan)
     dm[1:-1] = (m[2:] - m[:-2]) / (2.0 * step)
     wx = np.zeros((tg.size, 3, 3))  # [omega]x

@@ -135,18 +135,25 @@ def score_plots(res: Any, out_dir: Path) -> list[Path]:
     ``errors_hist.png`` and ``attitude_time.png`` (both attitudes over time:
     the heading panel is the seed paper's Figure 5 / 8 view). Long series are
     drawn as their min-max envelope (`envelope`)."""
-    from ahrsref.geometry import quat_to_euler_zyx
-
     out_dir.mkdir(parents=True, exist_ok=True)
-    t = res.t_s - res.t_s[0]
-    m = res.mask
-    names = ("roll", "pitch", "heading")
-    limits = (res.roll_pitch_limit_deg, res.roll_pitch_limit_deg, res.heading_limit_deg)
     paths = [out_dir / n for n in SCORE_PLOT_NAMES]
+    for draw, path in zip((_errors_time, _errors_hist, _attitude_time), paths, strict=True):
+        draw(res).savefig(path, dpi=100)
+    return paths
 
+
+_AXES = ("roll", "pitch", "heading")
+
+
+def _limits(res: Any) -> tuple[float, float, float]:
+    return res.roll_pitch_limit_deg, res.roll_pitch_limit_deg, res.heading_limit_deg
+
+
+def _errors_time(res: Any) -> Any:
+    t, m = res.t_s - res.t_s[0], res.mask
     fig = _figure((10, 8))
     axes = fig.subplots(3, 1, sharex=True)
-    for i, (a, k, lim) in enumerate(zip(axes, names, limits, strict=True)):
+    for i, (a, k, lim) in enumerate(zip(axes, _AXES, _limits(res), strict=True)):
         a.plot(*envelope(t, np.where(m, res.errors_deg[k], np.nan)), lw=0.8,
                label=f"{res.estimate} - {res.reference}")
         if res.ref_sigma_deg is not None:
@@ -162,12 +169,14 @@ def score_plots(res: Any, out_dir: Path) -> list[Path]:
     axes[-1].set_xlabel("time [s]")
     fig.suptitle(f"{res.run_name}: {res.estimate} against {res.reference} (red: spec limits)")
     _layout(fig)
-    fig.savefig(paths[0], dpi=100)
+    return fig
 
+
+def _errors_hist(res: Any) -> Any:
     fig = _figure((12, 3.6))
     axes = fig.subplots(1, 3)
-    for a, k, lim in zip(axes, names, limits, strict=True):
-        e = res.errors_deg[k][m]
+    for a, k, lim in zip(axes, _AXES, _limits(res), strict=True):
+        e = res.errors_deg[k][res.mask]
         lo, hi = float(e.min()), float(e.max())
         pad = max(1e-6, 1e-3 * max(abs(lo), abs(hi)))  # a constant error still gets a finite bin
         counts, edges = np.histogram(e, bins=60, range=(lo - pad, hi + pad))
@@ -177,13 +186,18 @@ def score_plots(res: Any, out_dir: Path) -> list[Path]:
         a.set_xlabel(f"{k} error [deg]")
         a.set_title(f"rms {np.sqrt(np.mean(e**2)):.3f}, max {np.abs(e).max():.3f}")
     fig.subplots_adjust(left=0.06, right=0.98, bottom=0.16, top=0.9, wspace=0.3)
-    fig.savefig(paths[1], dpi=100)
+    return fig
 
+
+def _attitude_time(res: Any) -> Any:
+    from ahrsref.geometry import quat_to_euler_zyx
+
+    t = res.t_s - res.t_s[0]
     fig = _figure((10, 8))
     axes = fig.subplots(3, 1, sharex=True)
     eul_e = np.degrees(quat_to_euler_zyx(res.q_est))[:, ::-1]
     eul_r = np.degrees(quat_to_euler_zyx(res.q_ref))[:, ::-1]
-    for i, (a, k) in enumerate(zip(axes, names, strict=True)):
+    for i, (a, k) in enumerate(zip(axes, _AXES, strict=True)):
         a.plot(*envelope(t, eul_r[:, i]), lw=1.0, label=res.reference)
         a.plot(*envelope(t, eul_e[:, i]), lw=0.8, label=res.estimate)
         a.set_ylabel(f"{k} [deg]")
@@ -192,8 +206,7 @@ def score_plots(res: Any, out_dir: Path) -> list[Path]:
     axes[-1].set_xlabel("time [s]")
     fig.suptitle(f"{res.run_name}: attitude over time")
     _layout(fig)
-    fig.savefig(paths[2], dpi=100)
-    return paths
+    return fig
 
 
 def tune_plot(df: Any, names: list[str], path: Path) -> Path:

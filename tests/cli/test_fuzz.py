@@ -79,14 +79,20 @@ def _fresh(base: Path, where: Path) -> Path:
     return where
 
 
-@FUZZ
-@given(changes=meta_changes)
-def test_meta_json_fuzz_info_and_replay(base_run: Path, tmp_path_factory, capsys, changes):
-    run = _fresh(base_run, tmp_path_factory.getbasetemp() / "fuzz_meta" / "R")
+def _with_meta(run: Path, changes: list[tuple[str, object]]) -> Path:
+    """``run`` with its meta.json keys set to ``changes`` (NaN and Infinity written as JSON's
+    extensions, as a user's file may hold them)."""
     meta = json.loads((run / "meta.json").read_text())
     for key, val in changes:
         meta[key] = val
-    (run / "meta.json").write_text(json.dumps(meta))  # NaN and Infinity as JSON's extensions, as a user's file may
+    (run / "meta.json").write_text(json.dumps(meta))
+    return run
+
+
+@FUZZ
+@given(changes=meta_changes)
+def test_meta_json_fuzz_info_and_replay(base_run: Path, tmp_path_factory, capsys, changes):
+    run = _with_meta(_fresh(base_run, tmp_path_factory.getbasetemp() / "fuzz_meta" / "R"), changes)
     outside = run.parent / "outside.txt"
     outside.write_text("mine")
     tables = {k: v for k, v in _digest(run).items() if k != "meta.json" and not k.startswith("attitude/replay")}
@@ -101,11 +107,7 @@ def test_meta_json_fuzz_info_and_replay(base_run: Path, tmp_path_factory, capsys
 @settings(FUZZ, max_examples=12)
 @given(changes=meta_changes)
 def test_meta_json_fuzz_smooth(base_run: Path, tmp_path_factory, capsys, changes):
-    run = _fresh(base_run, tmp_path_factory.getbasetemp() / "fuzz_smooth" / "R")
-    meta = json.loads((run / "meta.json").read_text())
-    for key, val in changes:
-        meta[key] = val
-    (run / "meta.json").write_text(json.dumps(meta))
+    run = _with_meta(_fresh(base_run, tmp_path_factory.getbasetemp() / "fuzz_smooth" / "R"), changes)
     code = main(["--quiet", "smooth", str(run)])
     _holds_contract(code, capsys.readouterr().err)
     if code == 2:

@@ -279,15 +279,12 @@ def test_a_gyro_in_deg_s_is_caught_by_physics(run_dir: Path, capsys):
         one_error_line(capsys, "look like deg/s, not rad/s")
 
 
-def test_the_gyro_check_passes_real_data_in_rad_s():
+def test_the_gyro_check_passes_real_data_in_rad_s(broad_dir: Path):
     """No false alarm on real logs: every BROAD trial as recorded (rad/s)."""
     from ahrsref.datasets.broad import import_broad
     from ahrsref.datasets.validate import check_gyro_consistency
 
-    data = Path(__file__).resolve().parents[3] / "shared" / "data" / "broad"
-    files = sorted(data.glob("*.hdf5"))
-    if not files:
-        pytest.skip("../shared/data/broad is absent")
+    files = sorted(broad_dir.glob("*.hdf5"))  # the fixture skips where ../shared/data is absent
     from ahrsref.errors import InputError
 
     caught = 0
@@ -351,17 +348,14 @@ def test_a_field_stamped_90_s_late_is_refused(sim, tmp_path: Path, capsys):
     one_error_line(capsys, "mag.parquet", "time stamps disagree with the gyro", "+90 s earlier")
 
 
-def test_the_field_time_check_passes_real_data():
+def test_the_field_time_check_passes_real_data(broad_dir: Path):
     """No false alarm on real logs: every BROAD trial and the field as recorded; the trials whose
     motion decides it are caught when their field is stamped 90 s late."""
     from ahrsref.datasets.broad import import_broad
     from ahrsref.datasets.validate import check_mag_time
     from ahrsref.errors import InputError
 
-    data = Path(__file__).resolve().parents[3] / "shared" / "data" / "broad"
-    files = sorted(data.glob("*.hdf5"))
-    if not files:
-        pytest.skip("../shared/data/broad is absent")
+    files = sorted(broad_dir.glob("*.hdf5"))  # the fixture skips where ../shared/data is absent
     caught = 0
     for f in files:
         run = import_broad(f)
