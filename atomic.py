@@ -37,11 +37,12 @@ import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 FILE_MODE = 0o644
 FOLDER_MODE = 0o755
 
-__all__ = ["FILE_MODE", "FOLDER_MODE", "atomic_file", "atomic_folder", "clean_stale", "staged_files",
+__all__ = ["FILE_MODE", "FOLDER_MODE", "atomic_file", "atomic_folder", "clean_stale", "staged_files", "visible",
            "write_bytes", "write_text"]
 
 
@@ -97,6 +98,16 @@ def clean_stale(dest: Path) -> list[Path]:
     return removed
 
 
+_TEMP_PART = re.compile(r"\.(.+)\.\d{1,10}\.[a-z0-9_]{8}\.tmp")
+
+
+def visible(path: str | bytes | os.PathLike[str]) -> str:
+    """``path`` with every temporary of these writers (``.NAME.PID.XXXXXXXX.tmp``) named as the
+    output it becomes (``NAME``): what a message about a refused write should name."""
+    parts = Path(os.fsdecode(path) if isinstance(path, bytes) else str(path)).parts
+    return str(Path(*[m.group(1) if (m := _TEMP_PART.fullmatch(p)) else p for p in parts])) if parts else str(path)
+
+
 def _prefix(dest: Path) -> str:
     return f".{dest.name}.{os.getpid()}."
 
@@ -107,7 +118,7 @@ def atomic_file(path: str | os.PathLike[str], mode: int = FILE_MODE) -> Iterator
     dest = Path(path)
     dest.parent.mkdir(parents=True, exist_ok=True)
     clean_stale(dest)
-    fd, name = tempfile.mkstemp(prefix=_prefix(dest), suffix=".tmp", dir=dest.parent)
+    fd, name = _named_after(dest, tempfile.mkstemp)
     os.close(fd)
     tmp = Path(name)
     try:
@@ -134,9 +145,18 @@ def write_text(path: str | os.PathLike[str], text: str, encoding: str = "utf-8",
 def _temp_sibling(dest: Path) -> Path:
     dest.parent.mkdir(parents=True, exist_ok=True)
     clean_stale(dest)
-    tmp = Path(tempfile.mkdtemp(prefix=_prefix(dest), suffix=".tmp", dir=dest.parent))
+    tmp = Path(_named_after(dest, tempfile.mkdtemp))
     tmp.chmod(FOLDER_MODE)
     return tmp
+
+
+def _named_after(dest: Path, make: Any) -> Any:
+    """``make(prefix, suffix, dir)`` for a temporary beside ``dest``; a refusal (permission, a
+    full disk) names ``dest``, the output the user asked for, not the hidden temporary."""
+    try:
+        return make(prefix=_prefix(dest), suffix=".tmp", dir=dest.parent)
+    except OSError as exc:
+        raise OSError(exc.errno, exc.strerror, str(dest)) from None
 
 
 def exchange(a: Path, b: Path) -> bool:

@@ -65,7 +65,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _say(args.command, "error: out of memory (the input or its --duration is too large for "
                         "this machine)", 2)
         except OSError as exc:  # the machine refused: permission, disk full, file-size limit, a vanished path
-            where = f"{exc.filename}: " if exc.filename else ""
+            from ahrsref.atomic import visible
+
+            where = f"{visible(exc.filename)}: " if exc.filename else ""
             return _say(args.command, f"error: {where}{exc.strerror or exc}", 2)
     return code
 

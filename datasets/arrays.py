@@ -399,6 +399,6 @@ def import_arrays(path: str | os.PathLike[str], map_path: str | os.PathLike[str]
         frame = _Frame(store, str(map_path))
         new_spec = _rewrite(frame, spec)
     merged = _merge(frame, new_spec["time"]["column"])
-    run = _trim(table_to_run(merged, new_spec, str(src), str(map_path)), frame, len(merged))
+    run = _trim(table_to_run(merged, new_spec, str(src), str(map_path), check_unit=False), frame, len(merged))
     source = dict(run.meta.get("source", {}), format=fmt)
     return replace(run, meta={**run.meta, "source": source})

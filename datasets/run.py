@@ -358,7 +358,21 @@ def read_run(run_dir: str | os.PathLike[str]) -> Run:
     aiding = read_aiding(root)
     sc_path = root / "scored.parquet"
     scored = v.validate_scored(_read_parquet(sc_path), str(sc_path)) if sc_path.is_file() else None
-    return Run(imu=imu, meta=meta, mag=mag, attitude=attitude, aiding=aiding, scored=scored)
+    run = Run(imu=imu, meta=meta, mag=mag, attitude=attitude, aiding=aiding, scored=scored)
+    check_clocks(run, root)
+    return run
+
+
+def check_clocks(run: Run, root: Path) -> None:
+    """`validate.check_run_overlap` of the run's timed tables (named as files under ``root``)."""
+    tables: dict[str, pd.DataFrame] = {"mag": run.mag} if run.mag is not None else {}
+    tables |= {f"attitude/{k}": df for k, df in run.attitude.items()}
+    tables |= {f"aiding/{k}": df for k, df in run.aiding.items()}
+    if run.scored is not None:
+        tables["scored"] = run.scored
+    times = {f"{root}/{k}.parquet": df["t"].to_numpy(dtype=np.float64) for k, df in tables.items()
+             if "t" in df.columns and pd.api.types.is_numeric_dtype(df["t"])}
+    v.check_run_overlap(run.imu["t"].to_numpy(dtype=np.float64), times, masks=(f"{root}/scored.parquet",))
 
 
 #: Rows per Parquet row group in the tables a run folder is written with: a
@@ -389,6 +403,7 @@ def write_run(run: Run, run_dir: str | os.PathLike[str]) -> Path:
     dest = check_out(run_dir, "folder", run_folder_ok=True)
     if set(v.IMU_COLUMNS) <= set(run.imu.columns) and len(run.imu) >= 2:  # an importer's unit error stops here
         v.check_tables_gyro(run.imu, f"{dest}/imu.parquet")
+        check_clocks(run, dest)
     if dest.exists():
         if not dest.is_dir():
             raise InputError(f"{dest}: exists and is not a folder (expected a run folder path)")

@@ -221,13 +221,16 @@ class RunSource:
 
 
 def open_run(run_dir: str | os.PathLike[str]) -> RunSource:
-    """Check a run folder as `read_run` does, keeping imu and mag on disk (see the module docs)."""
+    """Check a run folder as `read_run` does, keeping imu and mag on disk (see the module docs).
+    Attitude tables and the scored mask are not read here; a command that reads one reads the run."""
     root = Path(run_dir)
     meta = read_meta(root)
     imu = scan_sensor(imu_table(root), "imu")
     mag_path = root / "mag.parquet"
     mag = scan_sensor(mag_path, "mag") if mag_path.is_file() else None
     aiding = read_aiding(root)
+    v.check_run_overlap(imu.t_s, {**({f"{root}/mag.parquet": mag.t_s} if mag is not None else {}),
+                                  **{f"{root}/aiding/{k}.parquet": df["t"].to_numpy() for k, df in aiding.items()}})
     return RunSource(meta=meta, imu=imu, mag=mag, aiding=aiding)
 
 

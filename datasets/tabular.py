@@ -47,7 +47,7 @@ from ahrsref.datasets.mapspec import (
     table_frames,
 )
 from ahrsref.datasets.run import Run, check_name
-from ahrsref.datasets.validate import AIDING_COLUMNS
+from ahrsref.datasets.validate import AIDING_COLUMNS, SENSOR_RATE_HZ
 from ahrsref.errors import AhrsrefWarning, InputError
 from ahrsref.geometry import G0_M_S2, quat_conjugate, quat_from_euler_zyx
 
@@ -97,18 +97,38 @@ def _numeric(df: pd.DataFrame, cols: list[str], source: str) -> np.ndarray:
     return out
 
 
+def _is_clock_column(col: pd.Series) -> bool:
+    return bool(pd.api.types.is_datetime64_any_dtype(col) or pd.api.types.is_timedelta64_dtype(col))
+
+
+def _clock_seconds(col: pd.Series) -> np.ndarray:
+    """A datetime column as seconds since the Unix epoch (UTC), a duration column as seconds,
+    each by its own resolution (ns, us, ms, s); NaT is NaN."""
+    if pd.api.types.is_timedelta64_dtype(col):
+        return col.dt.total_seconds().to_numpy(dtype=np.float64)
+    if getattr(col.dt, "tz", None) is not None:
+        col = col.dt.tz_convert("UTC").dt.tz_localize(None)
+    return (col - pd.Timestamp(0)).dt.total_seconds().to_numpy(dtype=np.float64)
+
+
 def _time(df: pd.DataFrame, m: MapReader, source: str) -> np.ndarray:
     """``t`` [s]: column x unit (or period_s for ticks) x scale, plus GPS weeks if given."""
     tsec = m.section("time")
     tcol = m.column(tsec.get("column"), "[time] column")
     unit = m.choice(tsec, "unit", "time", (*TIME_UNITS, "ticks"), "s")
+    if _is_clock_column(df[tcol]):  # a datetime or duration carries its own unit
+        given = [k for k in ("unit", "period_s", "scale", "week_column") if k in tsec and (k, tsec[k]) != ("unit", "s")]
+        if given:
+            warnings.warn(f"{source}: column {tcol!r} is a {df[tcol].dtype} column, which carries its own unit: "
+                          f"{m.name} [time] {', '.join(f'{k} = {tsec[k]!r}' for k in given)} not applied",
+                          AhrsrefWarning, stacklevel=3)
+        return _clock_seconds(df[tcol])
     if unit == "ticks":
-        factor = m.number(tsec, "period_s", "time", None, positive=True)
+        t = _numeric(df, [tcol], source)[:, 0] * m.number(tsec, "period_s", "time", None, positive=True)
     elif "period_s" in tsec:
         raise InputError(f"{m.name}: [time] period_s is for unit = \"ticks\" (a sample counter), not {unit!r}")
     else:
-        factor = TIME_UNITS[unit]
-    t = _numeric(df, [tcol], source)[:, 0] * factor
+        t = _numeric(df, [tcol], source)[:, 0] * TIME_UNITS[unit]
     scale = m.number(tsec, "scale", "time", 1.0, positive=True)
     if scale != 1.0:
         t = t * scale
@@ -116,6 +136,31 @@ def _time(df: pd.DataFrame, m: MapReader, source: str) -> np.ndarray:
         wcol = m.column(tsec["week_column"], "[time] week_column")
         t = _numeric(df, [wcol], source)[:, 0] * GPS_WEEK_S + t
     return t
+
+
+def _check_declared_unit(t: np.ndarray, df: pd.DataFrame, m: MapReader) -> None:
+    """Refuse a declared [time] unit under which the IMU's rows (their ``t``) come at no plausible
+    sensor rate when another unit gives one, naming the unit to declare (the run's rate check
+    would name only a factor). Rows of other streams in the same table do not count."""
+    tsec = m.section("time")
+    unit = tsec.get("unit", "s")
+    if unit not in TIME_UNITS or tsec.get("scale", 1.0) != 1.0 or _is_clock_column(df[tsec["column"]]):
+        return
+    column, map_name, source = tsec["column"], m.name, m.data
+    steps = np.diff(np.sort(t[np.isfinite(t)]))
+    steps = steps[steps > 0]
+    if steps.size == 0:
+        return
+    dt = float(np.median(steps))
+    lo, hi = SENSOR_RATE_HZ["imu"]
+    if lo <= 1.0 / dt <= hi:
+        return
+    for other, factor in TIME_UNITS.items():
+        rate = TIME_UNITS[unit] / (dt * factor)
+        if other != unit and 10.0 <= rate <= 10_000.0:
+            raise InputError(f"{source}: column {column!r} read in {unit} gives rows {dt:.6g} s apart ({1.0 / dt:.6g} "
+                             f"Hz, outside [{lo:g}, {hi:g}] Hz); read in {other}, {rate:.6g} Hz (expected "
+                             f"{map_name} [time] unit = \"{other}\")")
 
 
 def _vectors(df: pd.DataFrame, m: MapReader, sec: dict[str, Any], cols: tuple[str, str, str],
@@ -271,14 +316,18 @@ def _check_bodies(m: MapReader, bodies: dict[str, str]) -> None:
         )
 
 
-def table_to_run(df: pd.DataFrame, spec: dict[str, Any], source: str, map_name: str) -> Run:
-    """Convert a loaded table with its map into a validated `Run`."""
+def table_to_run(df: pd.DataFrame, spec: dict[str, Any], source: str, map_name: str,
+                 check_unit: bool = True) -> Run:
+    """Convert a loaded table with its map into a validated `Run`. ``check_unit``: the map's
+    [time] unit is the user's (a rewritten map of the array readers has its own ``time_unit``)."""
     check_map(spec, map_name)
     m = MapReader(spec, map_name, [str(c) for c in df.columns], source)
     t = _time(df, m, source)
     base = global_frames(m)
     bodies = {"imu": table_frames(m, m.section("imu"), "imu", base).body}
     imu = _imu_table(df, m, t, Frames(base.nav, bodies["imu"]), source)
+    if check_unit:
+        _check_declared_unit(imu["t"].to_numpy(dtype=np.float64), df, m)
     mag_df = None
     if m.section("mag", required=False):
         bodies["mag"] = table_frames(m, m.section("mag"), "mag", base).body

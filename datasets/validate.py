@@ -99,6 +99,60 @@ def check_sensor_rate(t: np.ndarray, kind: str, source: str) -> None:
                      f"outside [{lo:g}, {hi:g}] Hz (expected seconds{likely})")
 
 
+#: A table spanning this many times the IMU's span at under `SLOW_TABLE_HZ`, when a time unit
+#: would make it fit the IMU's span at a sensor's rate, is in that unit (truth stamped in ms:
+#: 0.1 Hz over 1000 times the run). Long logs at their own rate (an hour of reference INS or
+#: depth beside a short IMU clip) are fine.
+SPAN_RATIO_LIMIT = 20.0
+SLOW_TABLE_HZ = 1.0
+
+
+def _clock(x: float, t0: float) -> str:
+    """A time as seconds from the IMU's first sample (epoch-sized stamps stay readable)."""
+    return f"{x - t0:+.3f} s"
+
+
+def check_overlap(t: np.ndarray, imu_t: tuple[float, float], source: str, rate_test: bool = True) -> None:
+    """Refuse a timed table (checked ``t``, 2 rows or more) not on the IMU's clock and unit: lying
+    wholly outside the IMU's span [t0, t1] (by more than 5 % of it and 1 s: consumers interpolate a
+    stream and hold its end values, so it would be applied over the whole run), or, with
+    ``rate_test``, slower than `SLOW_TABLE_HZ` over `SPAN_RATIO_LIMIT` times the span when a time
+    unit makes it fit at a sensor's rate. The message gives times from the IMU's first sample."""
+    if t.size < 2:
+        return  # one position fix: the smoother drops a fix outside its span
+    t0, t1 = imu_t
+    span = max(t1 - t0, 1e-9)
+    a, b = float(t[0]), float(t[-1])
+    tol = max(1.0, 0.05 * span)
+    dt = float(np.median(np.diff(t)))
+
+    def fits(f: float) -> bool:  # scaled by f: mostly within the IMU's span, a fair part of it, at a sensor's rate
+        lo, hi = a * f, b * f
+        inside = max(0.0, min(hi, t1) - max(lo, t0))
+        return hi - lo >= 0.05 * span and inside >= 0.5 * (hi - lo) and 1.0 <= 1.0 / (dt * f) <= 40_000.0
+
+    unit = next((u for u, f in _TIME_UNITS if fits(f)), None)
+    if b < t0 - tol or a > t1 + tol:
+        what = "lies wholly outside"
+    elif rate_test and b - a > SPAN_RATIO_LIMIT * span and 1.0 / dt < SLOW_TABLE_HZ and unit is not None:
+        what = f"at {1.0 / dt:.3g} Hz is {(b - a) / span:.3g} times as long as"
+    else:
+        return
+    likely = f"; fits if t {unit}" if unit else ""
+    raise InputError(f"{source}: column 't' runs {_clock(a, t0)} to {_clock(b, t0)} from the IMU's first sample, "
+                     f"which {what} the IMU's {span:.3f} s (expected seconds on the IMU's clock{likely})")
+
+
+def check_run_overlap(imu_t: np.ndarray, tables: dict[str, np.ndarray], masks: tuple[str, ...] = ()) -> None:
+    """`check_overlap` of every table (source -> its ``t``) against the IMU's stamps; ``masks``
+    (the scored table's source) have no rate to test."""
+    if imu_t.size < 2:
+        return
+    span = (float(imu_t[0]), float(imu_t[-1]))
+    for source, t in tables.items():
+        check_overlap(np.asarray(t, dtype=np.float64), span, source, rate_test=source not in masks)
+
+
 def check_time(df: pd.DataFrame, source: str, warn_gaps: bool = True, min_rows: int = 2) -> None:
     """``t`` finite, strictly increasing, no duplicates, ``min_rows`` or more; warn about gaps."""
     check_time_values(df["t"].to_numpy(dtype=np.float64), source, warn_gaps, min_rows)

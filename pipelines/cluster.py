@@ -6,7 +6,9 @@
   processes (default the CPU count), each with ``memory_limit`` (e.g. ``"2GB"``;
   default Dask's own share of the machine). With a scheduler the workers' own limit
   applies (``dask worker --memory-limit``). A scheduler that cannot be reached is an
-  `InputError` naming it. Dask's own logging is silenced.
+  `InputError` naming it. Dask's own logging is silenced. The local workers ignore
+  SIGINT, those the nanny starts later too (`ahrsref.pipelines.worker_setup`): a
+  Ctrl-C is answered by the client process alone.
 * `completed(futures)`: yields ``(future, result, error)`` as each future ends, in
   the order they end; ``error`` is the one-line ``type: message`` of whatever getting
   the result raised (the task's own exception, `distributed.KilledWorker` when its
@@ -97,6 +99,9 @@ def open_client(scheduler: str | None = None, workers: int | None = None,
                                        processes=True, dashboard_address=":0", silence_logs=logging.CRITICAL,
                                        memory_limit=memory_limit or "auto")
             client = Client(cluster)
+            from ahrsref.pipelines.worker_setup import IgnoreSigint
+
+            client.register_plugin(IgnoreSigint())  # workers the nanny starts later, too
     except (OSError, ValueError, TypeError, KeyError, AssertionError, TimeoutError) as exc:
         if cluster is not None:
             cluster.close()

@@ -3,7 +3,8 @@
 One run: its outputs (metrics.json, details.json, report, plots, recording,
 evo zip: `ahrsref.eval.report.write_outputs`) go into ``out``. Several: each
 run's into ``out/<run folder name>``, and summary.csv / summary.md across
-them into ``out``. Every run is read and scored before anything is written.
+them into ``out``. Every run is read and scored before anything is written, and
+``out`` is replaced as a whole: every run's outputs and the summary, or nothing.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+from ahrsref.atomic import atomic_folder
 from ahrsref.datasets.run import read_run
 from ahrsref.errors import InputError
 from ahrsref.eval.report import check_out_dir, write_outputs, write_summary
@@ -55,9 +57,12 @@ def score_runs(runs: list[str | os.PathLike[str]], estimate: str, reference: str
     results = [score(run, estimate, reference, align, roll_pitch_limit_deg, heading_limit_deg) for run in loaded]
     for res, r in zip(results, run_dirs, strict=True):
         res.details["folder"] = r
+    if len(results) == 1:
+        return ScoreRunsResult(results=results, files=write_outputs(results[0], dirs[0]))
     files: list[Path] = []
-    for d, res in zip(dirs, results, strict=True):
-        files += write_outputs(res, d)
-    if len(results) > 1:
-        files += write_summary(results, out_dir)
+    with atomic_folder(out_dir) as tmp:  # several runs and their summary: all of them or none
+        for d, res in zip(dirs, results, strict=True):
+            inner = tmp / d.relative_to(out_dir)
+            files += [d / f.relative_to(inner) for f in write_outputs(res, inner)]
+        files += [out_dir / f.relative_to(tmp) for f in write_summary(results, tmp)]
     return ScoreRunsResult(results=results, files=files)

@@ -207,3 +207,103 @@ def test_import_map_fuzz(tmp_path_factory, capsys, edits):
     _holds_contract(code, capsys.readouterr().err)
     assert sorted(p.name for p in root.iterdir()) == (["R", "log.csv", "map.toml"] if code == 0
                                                        else ["log.csv", "map.toml"])
+
+
+#: Tables of a run and the columns an edit may touch.
+TABLE_COLUMNS = {"imu.parquet": ["t", "gx", "gy", "gz", "ax", "ay", "az"], "mag.parquet": ["t", "mx", "my", "mz"],
+                 "attitude/truth.parquet": ["t", "qw", "qx", "qy", "qz"], "aiding/speed.parquet": ["t", "speed_m_s"],
+                 "aiding/dvl.parquet": ["t", "vx", "vy", "vz", "valid"]}
+EDGE_VALUES = [np.nan, np.inf, -np.inf, 1e300, -1e300, 0.0, 1e-300, -1.0, 1e9]
+DTYPES = ["int64", "float32", "str", "bool", "datetime64[ns]", "datetime64[ms]", "category"]
+ROWS = ["empty", "one", "two", "reverse", "duplicate", "shuffle", "head"]
+
+
+def _table_edits() -> st.SearchStrategy:
+    def for_table(name: str) -> st.SearchStrategy:
+        col = st.sampled_from(TABLE_COLUMNS[name])
+        edit = st.one_of(
+            st.tuples(st.just("value"), col, st.sampled_from(EDGE_VALUES), st.floats(0.0, 1.0)),
+            st.tuples(st.just("dtype"), col, st.sampled_from(DTYPES)),
+            st.tuples(st.just("drop"), col),
+            st.tuples(st.just("rename"), col),
+            st.tuples(st.just("rows"), st.sampled_from(ROWS)),
+            st.tuples(st.just("time"), st.sampled_from([1e3, 1e-3, 1e9, -1.0]), st.sampled_from([0.0, 90.0, -1e9])),
+        )
+        return st.tuples(st.just(name), edit)
+    return st.sampled_from(sorted(TABLE_COLUMNS)).flatmap(for_table)
+
+
+def _edit_table(df: pd.DataFrame, edit: tuple, rng: np.random.Generator) -> pd.DataFrame:
+    kind = edit[0]
+    if kind == "value":
+        _, col, val, share = edit
+        rows = rng.random(len(df)) < share
+        df[col] = df[col].astype(float)
+        df.loc[rows, col] = val
+    elif kind == "dtype":
+        _, col, dtype = edit
+        if dtype.startswith("datetime64"):
+            df[col] = pd.to_datetime(df[col].astype(float) * 1e9, unit="ns").astype(dtype)
+        elif dtype == "int64":
+            df[col] = np.nan_to_num(df[col].astype(float)).astype("int64")
+        else:
+            df[col] = df[col].astype(dtype)
+    elif kind == "drop":
+        df = df.drop(columns=[edit[1]])
+    elif kind == "rename":
+        df = df.rename(columns={edit[1]: edit[1].upper() + " "})
+    elif kind == "rows":
+        how = edit[1]
+        picks = {"empty": df.iloc[:0], "one": df.iloc[:1], "two": df.iloc[:2], "reverse": df.iloc[::-1],
+                 "duplicate": pd.concat([df, df.iloc[10:20]]), "shuffle": df.sample(frac=1.0, random_state=1),
+                 "head": df.iloc[: len(df) // 10]}
+        df = picks[how]
+    elif kind == "time":
+        _, scale, shift = edit
+        df["t"] = df["t"].astype(float) * scale + shift
+    return df
+
+
+@settings(FUZZ, max_examples=30)
+@given(edits=st.lists(_table_edits(), min_size=1, max_size=3), seed=st.integers(0, 3))
+def test_table_fuzz_info_replay_score(base_run: Path, tmp_path_factory, capsys, edits, seed):
+    """Run folders whose Parquet tables hold hostile contents: wrong dtypes (ints, strings,
+    datetimes, categories), non-finite and absurd values, missing and renamed columns, empty,
+    reversed, duplicated or shuffled rows, time in another unit or far away."""
+    run = _fresh(base_run, tmp_path_factory.getbasetemp() / "fuzz_tables" / "R")
+    rng = np.random.default_rng(seed)
+    for name, edit in edits:
+        path = run / name
+        _edit_table(pd.read_parquet(path), edit, rng).to_parquet(path)
+    outside = run.parent / "outside.txt"
+    outside.write_text("mine")
+    tables = _digest(run)
+    for argv in (["info", str(run)], ["--quiet", "replay", str(run)],
+                 ["--quiet", "score", str(run), "--estimate", "replay", "--reference", "truth",
+                  "--out", str(run.parent / "S")]):
+        code = main(argv)
+        _holds_contract(code, capsys.readouterr().err)
+        if argv[1] == "replay" and code != 0:
+            break
+    after = _digest(run)
+    assert {k: v for k, v in after.items() if k in tables} == tables  # no table of the run was changed
+    assert set(after) - set(tables) <= {"attitude/replay.parquet"}
+    assert outside.read_text() == "mine"
+
+
+@settings(FUZZ, max_examples=10)
+@given(edits=st.lists(_table_edits(), min_size=1, max_size=2), seed=st.integers(0, 3))
+def test_table_fuzz_smooth(base_run: Path, tmp_path_factory, capsys, edits, seed):
+    run = _fresh(base_run, tmp_path_factory.getbasetemp() / "fuzz_tables_smooth" / "R")
+    rng = np.random.default_rng(seed)
+    for name, edit in edits:
+        path = run / name
+        _edit_table(pd.read_parquet(path), edit, rng).to_parquet(path)
+    tables = _digest(run)
+    code = main(["--quiet", "smooth", str(run)])
+    _holds_contract(code, capsys.readouterr().err)
+    after = _digest(run)
+    assert {k: v for k, v in after.items() if k in tables and k != "meta.json"} == \
+        {k: v for k, v in tables.items() if k != "meta.json"}
+    if code == 2:
+        assert not (run / "attitude" / "smoothed.parquet").exists() and after == tables

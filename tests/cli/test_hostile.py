@@ -2,17 +2,24 @@
 problem, never a traceback or a signal, and nothing outside the requested output changes.
 
 The reproductions start from a short simulated fms run, as the issue's did; each case changes a
-copy. `test_fuzz.py` generates such inputs at random.
+copy. `test_fuzz.py` generates such inputs at random. The second half holds the issue's cases
+that were tested only one layer down (a loader's InputError, not the command's exit 2 and one
+line), through another command than the issue's (replay, import csv [meta]), or not at all (a
+read-only run folder, the modes under umask 022, each writer's orphans, a time column in another
+unit than declared).
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import shutil
+import stat
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -36,11 +43,13 @@ def tree_digest(root: Path) -> dict[str, str]:
             for p in sorted(root.rglob("*")) if p.is_file()}
 
 
-def one_error_line(capsys, *words: str) -> str:
-    err = capsys.readouterr().err.strip().splitlines()
-    errors = [line for line in err if not line.startswith("warning:")]
-    assert len(errors) == 1, err
-    assert "Traceback" not in errors[0] and ": error: " in errors[0], errors[0]
+def one_error_line(capsys_or_err, *words: str) -> str:
+    """The one error line (warnings aside) of captured stderr or of a subprocess's stderr text,
+    holding every one of ``words``; no traceback anywhere."""
+    err = capsys_or_err if isinstance(capsys_or_err, str) else capsys_or_err.readouterr().err
+    assert "Traceback" not in err, err
+    errors = [line for line in err.strip().splitlines() if not line.startswith("warning:")]
+    assert len(errors) == 1 and ": error: " in errors[0], err
     for w in words:
         assert w in errors[0], errors[0]
     return errors[0]
@@ -254,6 +263,76 @@ def test_a_field_in_milliseconds_against_an_imu_in_seconds(run_dir: Path, capsys
     one_error_line(capsys, "mag.parquet", "if t is in ms")
 
 
+def test_a_reference_in_milliseconds_is_refused_not_interpolated(run_dir: Path, capsys):
+    """Attitude tables have no sensor rate to check: truth stamped in ms was scored by interpolating
+    three of its samples over the whole run (exit 0, 64 deg). Its span, 1000 times the IMU's, names it."""
+    truth = pd.read_parquet(run_dir / "attitude" / "truth.parquet")
+    truth["t"] = truth["t"] * 1e3
+    truth.to_parquet(run_dir / "attitude" / "truth.parquet")
+    out = str(run_dir.parent / "S")
+    for argv in (["info", str(run_dir)], ["score", str(run_dir), "--estimate", "truth", "--reference", "truth",
+                                          "--out", out]):
+        assert main(["--quiet", *argv]) == 2
+        one_error_line(capsys, "truth.parquet", "at 0.1 Hz is 1e+03 times as long as the IMU's 30.000 s",
+                       "fits if t is in ms")
+    assert not (run_dir.parent / "S").exists()
+
+
+def test_an_aiding_table_on_another_clock_is_refused(run_dir: Path, capsys):
+    """A speed log lying wholly after the run was held at its first value over the whole run (np.interp
+    holds the ends) and smoothed with exit 0; the streamed reader refuses it as read_run does."""
+    speed = pd.read_parquet(run_dir / "aiding" / "speed.parquet")
+    speed["t"] = speed["t"] + 3600.0
+    speed.to_parquet(run_dir / "aiding" / "speed.parquet")
+    before = tree_digest(run_dir)
+    for command in ("info", "smooth"):
+        assert main(["--quiet", command, str(run_dir)]) == 2
+        one_error_line(capsys, "speed.parquet", "runs +3600.000 s to +3630.000 s from the IMU's first sample, "
+                       "which lies wholly outside the IMU's 30.000 s")
+    assert tree_digest(run_dir) == before
+
+
+def test_streams_on_the_imus_clock_but_longer_or_earlier_are_fine(run_dir: Path):
+    """No false alarm where a log is right: one position fix taken before logging started, an hour
+    of 1 Hz depth or of a 100 Hz reference beside a 30 s IMU clip, all on epoch-sized GPS stamps."""
+    epoch = 1.4e9
+    for path in run_dir.rglob("*.parquet"):
+        df = pd.read_parquet(path)
+        df.assign(t=df["t"] + epoch).to_parquet(path)
+    pd.DataFrame({"t": [epoch - 2.0], "north_m": [0.0], "east_m": [0.0], "sigma_m": [5.0]}).to_parquet(
+        run_dir / "aiding" / "position.parquet")
+    hour = np.arange(-1800.0, 1800.0, 1.0) + epoch
+    pd.DataFrame({"t": hour, "depth_m": 1.0}).to_parquet(run_dir / "aiding" / "depth.parquet")
+    ref = pd.read_parquet(run_dir / "attitude" / "truth.parquet").iloc[:1]
+    t_ref = np.arange(-1800.0, 1800.0, 0.01) + epoch
+    pd.DataFrame({"t": t_ref, **{c: ref[c].iloc[0] for c in ("qw", "qx", "qy", "qz")}}).to_parquet(
+        run_dir / "attitude" / "ins.parquet")
+    run = read_run(run_dir)
+    assert set(run.attitude) >= {"ins", "truth"} and len(run.aiding["depth"]) == 3600
+
+
+def test_a_table_wholly_outside_is_named_from_the_imus_first_sample(run_dir: Path, capsys):
+    """On epoch-sized stamps the message stays readable: times from the IMU's first sample."""
+    for path in run_dir.rglob("*.parquet"):
+        df = pd.read_parquet(path)
+        df.assign(t=df["t"] + 1.4e9 + (90.0 if path.name == "mag.parquet" else 0.0)).to_parquet(path)
+    assert main(["info", str(run_dir)]) == 2
+    one_error_line(capsys, "mag.parquet", "runs +90.000 s to +120.000 s from the IMU's first sample")
+
+
+def test_an_import_with_streams_on_two_clocks_writes_nothing(sim, tmp_path: Path):
+    """An importer's field stamped in us against an IMU in s is refused before anything is written."""
+    from ahrsref.datasets.run import Run
+    from ahrsref.errors import InputError
+
+    run = sim("static", 2, 20.0).run
+    assert run.mag is not None
+    bad = Run(imu=run.imu, meta=run.meta, mag=run.mag.assign(t=run.mag["t"] * 1e6))
+    with pytest.raises(InputError, match="if t is in us"):
+        write_run(bad, tmp_path / "bad")
+    assert not (tmp_path / "bad").exists()
+
+
 @pytest.mark.parametrize(("cal", "words"), [
     ({"mag": {"hard_iron_uT": [1e6, 0.0, 0.0]}}, ("mag.hard_iron_uT", "uT")),
     ({"gyro_bias_rad_s": [10.0, 0.0, 0.0]}, ("gyro_bias_rad_s", "rad/s")),
@@ -271,7 +350,7 @@ def test_a_gyro_in_deg_s_is_caught_by_physics(run_dir: Path, capsys):
     """The fms run turns at most a few deg/s, so its rates in deg/s stay under the 2292 deg/s value
     test; the accelerometer's gravity direction turns 57 times less than such a gyro says."""
     imu = pd.read_parquet(run_dir / "imu.parquet")
-    assert np.degrees(np.abs(imu[["gx", "gy", "gz"]].to_numpy())).max() < 40.0
+    assert np.degrees(np.abs(imu[["gx", "gy", "gz"]].to_numpy())).max() < 15.0  # the issue: rates below 15 deg/s
     imu[["gx", "gy", "gz"]] = np.degrees(imu[["gx", "gy", "gz"]])
     imu.to_parquet(run_dir / "imu.parquet")
     for command in ("info", "smooth"):
@@ -299,7 +378,7 @@ def test_the_gyro_check_passes_real_data_in_rad_s(broad_dir: Path):
     assert caught >= 0.7 * len(files), caught  # measured: 11 of the 14 development trials
 
 
-@pytest.mark.parametrize("profile", ["static", "kinematic", "fms"])
+@pytest.mark.parametrize("profile", ["static", "kinematic", "fms", "mission", "tumble", "sixpos"])
 def test_a_gyro_offset_is_no_unit_error(sim, profile: str):
     """An uncalibrated MEMS gyro's zero-rate offset (here 0.35 rad/s, 20 deg/s, as the MPU-6050
     datasheet allows) turns the gyro's prediction but not gravity; the check fits it over the
@@ -448,3 +527,390 @@ def test_a_file_size_limit_is_one_line_and_leaves_nothing(sim, tmp_path: Path):
     assert r.returncode == 2 and len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
     assert "o/recording.rrd" in lines[0] and "file-size limit" in lines[0]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["R"]
+
+
+# ---------------------------------------------------------------------------------- the issue's cases one layer up
+
+
+def dead_pid() -> int:
+    """The id of a process that has exited (and been reaped): a writer killed with -9."""
+    proc = subprocess.Popen([sys.executable, "-c", "pass"])
+    proc.wait()
+    return proc.pid
+
+
+def orphan(path: Path, folder: bool = False) -> Path:
+    """A temporary a killed writer left, an hour old (older than atomic.STALE_AGE_S)."""
+    if folder:
+        path.mkdir()
+        (path / "part").write_bytes(b"half written")
+    else:
+        path.write_bytes(b"half written")
+    old = time.time() - 3600.0
+    os.utime(path, (old, old))
+    return path
+
+
+# ---------------------------------------------------------------------------------- 1. crashes
+
+
+@pytest.mark.parametrize(("value", "words"), [
+    (math.inf, ("nominal_speed_m_s", "m/s")),
+    (1e300, ("nominal_speed_m_s",)),
+    ("fast", ("nominal_speed_m_s",)),
+    (-5.0, ("nominal_speed_m_s",)),
+    (math.nan, ("nominal_speed_m_s",)),
+], ids=["speed-Infinity", "speed-1e300", "speed-string", "speed-negative", "speed-NaN"])
+def test_nominal_speed_without_speed_aiding(run_dir: Path, capsys, value, words):
+    """The issue's runs had no aiding/speed, so the nominal speed was what reached GTSAM
+    (Infinity: SIGSEGV, 1e300: an indeterminate system; the others silently ignored)."""
+    shutil.rmtree(run_dir / "aiding")
+    edit_meta(run_dir, nominal_speed_m_s=value)
+    before = tree_digest(run_dir)
+    assert main(["--quiet", "smooth", str(run_dir)]) == 2
+    one_error_line(capsys.readouterr().err, "meta.json", *words)
+    assert tree_digest(run_dir) == before
+
+
+@pytest.mark.parametrize(("change", "words"), [
+    ({"magnetic": "strong"}, ("magnetic",)),
+    ({"magnetic__declination_deg": "east"}, ("magnetic.declination_deg",)),
+    ({"magnetic__declination_deg": math.nan}, ("magnetic.declination_deg",)),
+], ids=["magnetic-strong", "declination-east", "declination-NaN"])
+def test_bad_meta_values_are_refused_by_replay(run_dir: Path, capsys, change, words):
+    """The issue: these crashed smooth *and replay* (test_hostile.py covers info and smooth)."""
+    edit_meta(run_dir, **change)
+    before = tree_digest(run_dir)
+    assert main(["--quiet", "replay", str(run_dir), "--name", "r2"]) == 2
+    one_error_line(capsys.readouterr().err, "meta.json", *words)
+    assert tree_digest(run_dir) == before
+
+
+def test_a_deeply_nested_meta_json_through_smooth(run_dir: Path, capsys):
+    (run_dir / "meta.json").write_text("[" * 100_000 + "]" * 100_000)
+    before = tree_digest(run_dir)
+    assert main(["--quiet", "smooth", str(run_dir)]) == 2
+    one_error_line(capsys.readouterr().err, "meta.json")
+    assert tree_digest(run_dir) == before
+
+
+@pytest.mark.parametrize(("meta", "words"), [
+    ('magnetic = "strong"', ("magnetic",)),
+    ('[meta.magnetic]\ndeclination_deg = "east"', ("magnetic.declination_deg",)),
+    ("[meta.magnetic]\ndeclination_deg = nan", ("magnetic.declination_deg",)),
+    ("nominal_speed_m_s = inf", ("nominal_speed_m_s",)),
+], ids=["map-meta-magnetic-strong", "map-meta-declination-east", "map-meta-declination-NaN", "map-meta-speed-inf"])
+def test_import_map_meta_values_are_refused(tmp_path: Path, capsys, meta: str, words):
+    """"The same values pass through import csv [meta]" (test_hostile.py has only a string speed)."""
+    t = np.arange(0.0, 20.0, 0.01)
+    csv = tmp_path / "log.csv"
+    pd.DataFrame({"t": t, "gx": 0.0, "gy": 0.0, "gz": 0.0, "ax": 0.0, "ay": 0.0, "az": -9.81}).to_csv(csv, index=False)
+    (tmp_path / "map.toml").write_text('[time]\ncolumn = "t"\n[imu]\ngyro = ["gx", "gy", "gz"]\n'
+                                       f'accel = ["ax", "ay", "az"]\n[meta]\n{meta}\n')
+    assert main(["--quiet", "import", "csv", str(csv), "--map", str(tmp_path / "map.toml"),
+                 "--out", str(tmp_path / "R")]) == 2
+    one_error_line(capsys.readouterr().err, *words)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["log.csv", "map.toml"]
+
+
+@pytest.mark.parametrize(("text", "words"), [
+    ("window_s = 1e-3", ("P.toml", "window_s", "[10, 86400] s")),
+    ("max_iterations = 1e12", ("P.toml", "max_iterations", "[1, 10000]")),
+    ("max_iterations = 2.7", ("P.toml", "max_iterations = 2.7", "whole number")),
+], ids=["window_s-1e-3", "max_iterations-1e12", "max_iterations-2.7"])
+def test_parameter_files_through_smooth(run_dir: Path, tmp_path: Path, capsys, text: str, words):
+    """tests/test_config.py checks the loader's InputError; this is the command the issue ran."""
+    (tmp_path / "P.toml").write_text(text + "\n")
+    before = tree_digest(run_dir)
+    assert main(["--quiet", "smooth", str(run_dir), "--params", str(tmp_path / "P.toml")]) == 2
+    one_error_line(capsys.readouterr().err, *words)
+    assert tree_digest(run_dir) == before
+
+
+def test_sensor_file_sample_rate_through_simulate(tmp_path: Path, capsys):
+    (tmp_path / "S.toml").write_text("sample_rate_hz = 1e-3\n")
+    assert main(["--quiet", "simulate", "fms", "--sensor", str(tmp_path / "S.toml"), "--out", str(tmp_path / "S")]) == 2
+    one_error_line(capsys.readouterr().err, "S.toml", "sample_rate_hz", "[10, 10000] Hz")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["S.toml"]
+
+
+def test_smooth_on_a_read_only_run_folder(run_dir: Path):
+    """chmod -R a-w on the run: one line naming the refused write, nothing changed. As root the
+    permission bits bind only without CAP_DAC_OVERRIDE: the command runs with it dropped."""
+    prefix: list[str] = []
+    if os.geteuid() == 0:
+        setpriv = shutil.which("setpriv")
+        if setpriv is None:
+            pytest.skip("running as root and no setpriv to drop CAP_DAC_OVERRIDE")
+        prefix = [setpriv, "--bounding-set", "-dac_override,-dac_read_search,-fowner"]
+    before = tree_digest(run_dir)
+    paths = [run_dir, *run_dir.rglob("*")]
+    for p in paths:
+        p.chmod(stat.S_IMODE(p.stat().st_mode) & ~0o222)
+    try:
+        r = subprocess.run([*prefix, EXE, "-q", "smooth", str(run_dir)], capture_output=True, text=True,
+                           timeout=300, check=False)
+    finally:
+        for p in paths:
+            p.chmod(stat.S_IMODE(p.stat().st_mode) | 0o200)
+    assert r.returncode == 2, r.stderr
+    line = one_error_line(r.stderr, "Permission denied", str(run_dir / "attitude" / "smoothed.parquet"))
+    assert ".tmp" not in line, line  # the output asked for, not the hidden temporary
+    assert tree_digest(run_dir) == before
+
+
+# ---------------------------------------------------------------------------------- 2. damage
+
+
+@pytest.mark.parametrize("name", ["EKF"], ids=["protected-EKF"])
+def test_protected_names_in_any_case(run_dir: Path, capsys, name: str):
+    """The issue's case exactly (test_hostile.py has TRUTH and Ekf)."""
+    before = tree_digest(run_dir)
+    assert main(["--quiet", "replay", str(run_dir), "--name", name]) == 2
+    one_error_line(capsys.readouterr().err, "--name EKF")
+    assert tree_digest(run_dir) == before
+
+
+def test_write_run_killed_between_its_renames(sim, run_dir: Path, tmp_path: Path, monkeypatch):
+    """A writer killed after moving the old run aside (``.R.old-PID``) and before the new one was
+    in left no R: the next write to R puts the old one back first, then replaces it, and leaves
+    nothing else. Replacing a run folder never renames it aside where the system swaps in one step."""
+    from ahrsref import atomic
+
+    dead = dead_pid()
+    run_dir.rename(tmp_path / f".R.old-{dead}")
+    orphan(tmp_path / f".R.{dead}.q1w2e3r4.tmp", folder=True)  # the new one, half built
+    new = sim("fms", 2, 10.0).run
+    write_run(new, tmp_path / "R")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["R"]
+    assert read_run(tmp_path / "R").meta["name"] == new.meta["name"] != sim("fms", 1, 30.0).run.meta["name"]
+    if not (sys.platform.startswith("linux") and atomic.exchange(tmp_path / "R", tmp_path / "R")):
+        return  # two renames remain where the system cannot swap
+    moved: list[str] = []
+    real = Path.rename
+
+    def spy(self: Path, target):
+        moved.append(self.name)
+        return real(self, target)
+
+    monkeypatch.setattr(Path, "rename", spy)
+    write_run(sim("fms", 1, 30.0).run, tmp_path / "R")
+    assert "R" not in moved, moved  # never a moment without R
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["R"]
+
+
+def test_score_killed_midway_leaves_the_earlier_folder_whole(sim, tmp_path: Path, capsys, monkeypatch):
+    """One run's score folder is built aside and swapped in: a failure after metrics.json and
+    the recording were written leaves the earlier folder byte for byte (no old and new mixed)."""
+    import ahrsref.eval.evo as evo
+
+    run = write_run(sim("fms", 4, 30.0, ekf=True).run, tmp_path / "R")
+    out = tmp_path / "out"
+    assert main(["--quiet", "score", str(run), "--estimate", "ekf", "--reference", "truth", "--out", str(out)]) == 0
+    before = tree_digest(out)
+
+    def full_disk(*_a, **_k):
+        raise OSError(28, "No space left on device", str(out / "truth_vs_ekf.zip"))
+
+    monkeypatch.setattr(evo, "write_evo_zip", full_disk)
+    capsys.readouterr()
+    assert main(["--quiet", "score", str(run), "--estimate", "truth", "--reference", "ekf", "--out", str(out)]) == 2
+    one_error_line(capsys.readouterr().err, "No space left on device")
+    assert tree_digest(out) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["R", "out"]  # no temporary left
+
+
+ORPHANS = {  # id: (where, relative to the run's parent; a folder?; the command's arguments)
+    "smoothed-tmp": ("R/attitude/.smoothed.parquet.{pid}.abcd1234.tmp", False, ["smooth", "{R}"]),
+    "run-tmp": (".S.{pid}.abcd1234.tmp", True, ["simulate", "fms", "--duration", "5", "--out", "{S}"]),
+    "run-old-copy": (".S.old-{pid}", True, ["simulate", "fms", "--duration", "5", "--out", "{S}"]),
+    "calibration-plots-tmp": ("R/.calibration_plots.{pid}.abcd1234.tmp", True, ["calibrate", "{R}"]),
+    "calibration-json-tmp": ("R/.calibration.json.{pid}.abcd1234.tmp", False, ["calibrate", "{R}"]),
+    "score-out-tmp": (".OUT.{pid}.abcd1234.tmp", True,
+                      ["score", "{R}", "--estimate", "truth", "--reference", "truth", "--out", "{OUT}"]),
+}
+
+
+@pytest.mark.parametrize("kind", list(ORPHANS))
+def test_the_next_write_cleans_a_killed_writers_orphan(sim, tmp_path: Path, capsys, kind: str):
+    """kill -9 left it; the next write to the same place removes it (and changes nothing else
+    outside its own output)."""
+    where, folder, argv = ORPHANS[kind]
+    profile = "tumble" if argv[0] == "calibrate" else "fms"
+    run = write_run(sim(profile, 2, 30.0).run, tmp_path / "R")
+    if kind == "run-old-copy":  # the swap's old copy beside a complete new S: a full copy of the run
+        shutil.copytree(run, tmp_path / "S")
+    left = orphan(tmp_path / where.format(pid=dead_pid()), folder)
+    keep = tmp_path / "mine.txt"
+    keep.write_text("mine")
+    assert main(["--quiet", *[a.format(R=run, S=tmp_path / "S", OUT=tmp_path / "OUT") for a in argv]]) == 0, \
+        capsys.readouterr().err
+    assert not left.exists(), sorted(p.name for p in left.parent.iterdir())
+    assert keep.read_text() == "mine"
+    assert not [p for p in tmp_path.rglob(".*")], sorted(str(p) for p in tmp_path.rglob(".*"))
+
+
+def test_outputs_are_readable_by_others_under_umask_022(run_dir: Path, tmp_path: Path):
+    """Run folders were created 0700 and TUM files 0600 (mkdtemp, mkstemp): a cluster worker
+    running as another user could not read them."""
+    old = os.umask(0o022)
+    try:
+        assert main(["--quiet", "simulate", "fms", "--duration", "5", "--out", str(tmp_path / "S")]) == 0
+        assert main(["--quiet", "export", "tum", str(run_dir), "truth", "--out", str(tmp_path / "t.tum")]) == 0
+    finally:
+        os.umask(old)
+    modes = {str(p.relative_to(tmp_path)): stat.S_IMODE(p.stat().st_mode)
+             for p in [tmp_path / "S", *(tmp_path / "S").rglob("*"), tmp_path / "t.tum"]}
+    want = {k: 0o755 if (tmp_path / k).is_dir() else 0o644 for k in modes}
+    assert modes == want, {k: oct(v) for k, v in modes.items()}
+
+
+# ---------------------------------------------------------------------------------- 3. wrong data
+
+
+def _log(run_dir: Path) -> pd.DataFrame:
+    imu = pd.read_parquet(run_dir / "imu.parquet")
+    mag = pd.read_parquet(run_dir / "mag.parquet")
+    return imu.merge(mag, on="t", how="left")
+
+
+TIME_MAP = ('[time]\ncolumn = "t"\nunit = "{unit}"\n[imu]\ngyro = ["gx", "gy", "gz"]\naccel = ["ax", "ay", "az"]\n'
+            '[mag]\ncolumns = ["mx", "my", "mz"]\n')
+
+
+@pytest.mark.parametrize(("fmt", "column", "unit", "words"), [
+    ("csv", "ms", "s", ("column 't' read in s", "0.1 Hz", "read in ms, 100 Hz", '[time] unit = "ms"')),
+    ("csv", "ms", "ns", ("column 't' read in ns", "1e+08 Hz", "read in ms, 100 Hz", '[time] unit = "ms"')),
+    ("csv", "ms", "ms", None),
+    ("parquet", "datetime64[ns]", "s", None),
+    ("parquet", "datetime64[ms]", "ns", None),
+    ("parquet", "datetime64[us]", "ms", None),
+    ("parquet", "timedelta64[ns]", "s", None),
+], ids=["csv-ms-declared-s", "csv-ms-declared-ns", "csv-ms-declared-ms-valid", "datetime64ns-declared-s",
+        "datetime64ms-declared-ns", "datetime64us-declared-ms", "timedelta64ns"])
+def test_a_time_column_in_another_unit_than_declared(run_dir: Path, tmp_path: Path, capsys, fmt: str, column: str,
+                                                     unit: str, words):
+    """Numbers in another unit than declared: the median sample rate names the likely unit, the
+    declared unit that fits imports. A datetime or duration column carries its own unit: it is
+    converted by its dtype (a declared unit other than s is named as not applied)."""
+    df = _log(run_dir)
+    t_true = df["t"].to_numpy()
+    if column == "ms":
+        df["t"] = df["t"] * 1e3
+    elif column.startswith("timedelta"):
+        df["t"] = pd.to_timedelta(df["t"], unit="s").astype(column)
+    else:
+        df["t"] = pd.to_datetime(df["t"], unit="s").astype(column)
+    src = tmp_path / f"log.{fmt}"
+    df.to_csv(src, index=False) if fmt == "csv" else df.to_parquet(src, index=False)
+    (tmp_path / "map.toml").write_text(TIME_MAP.format(unit=unit))
+    code = main(["--quiet", "import", fmt, str(src), "--map", str(tmp_path / "map.toml"), "--out", str(tmp_path / "O")])
+    err = capsys.readouterr().err
+    if words is None:
+        assert code == 0, err
+        t = read_run(tmp_path / "O").t_s
+        np.testing.assert_allclose(t - t[0], t_true - t_true[0], atol=1e-6)  # seconds, to the microsecond
+        assert (f"[time] unit = '{unit}' not applied" in err) == (column != "ms" and unit != "s"), err
+        return
+    assert code == 2
+    one_error_line(err, *words)
+    assert not (tmp_path / "O").exists()
+
+
+def test_the_declared_unit_is_judged_on_the_imus_rows(run_dir: Path, tmp_path: Path, capsys):
+    """A long-format log: each 10 ms cycle writes an IMU row and, 5 and 10 us later, a field and a
+    reference row. Over all rows the stamps are 5 us apart; over the IMU's, 10 ms: the declared us
+    is right and imports."""
+    imu = pd.read_parquet(run_dir / "imu.parquet")
+    mag = pd.read_parquet(run_dir / "mag.parquet")
+    truth = pd.read_parquet(run_dir / "attitude" / "truth.parquet")
+    rows = pd.concat([imu.assign(t=imu["t"] * 1e6), mag.assign(t=mag["t"] * 1e6 + 5.0),
+                      truth.assign(t=truth["t"] * 1e6 + 10.0)]).sort_values("t")
+    rows.to_csv(tmp_path / "log.csv", index=False)
+    (tmp_path / "map.toml").write_text(TIME_MAP.format(unit="us"))
+    code = main(["--quiet", "import", "csv", str(tmp_path / "log.csv"), "--map", str(tmp_path / "map.toml"),
+                 "--out", str(tmp_path / "O")])
+    assert code == 0, capsys.readouterr().err
+    run = read_run(tmp_path / "O")
+    assert len(run.imu) == len(imu) and np.median(np.diff(run.t_s)) == pytest.approx(0.01)
+
+
+def _tiny_broad(path: Path, n: int = 600) -> None:
+    """A BROAD-layout trial at rest, level (ENU; y magnetic north), all datasets valid."""
+    h5py = pytest.importorskip("h5py")
+    rng = np.random.default_rng(3)
+    dip = np.radians(65.0)
+    with h5py.File(path, "w") as f:
+        f["imu_gyr"] = rng.normal(0.0, 0.002, (n, 3))
+        f["imu_acc"] = np.array([0.0, 0.0, 9.81]) + rng.normal(0.0, 0.02, (n, 3))
+        f["imu_mag"] = 48.0 * np.array([0.0, np.cos(dip), -np.sin(dip)]) + rng.normal(0.0, 0.3, (n, 3))
+        f["opt_quat"] = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
+        f["movement"] = np.arange(n) >= n // 3
+        f["opt_pos"] = np.zeros((n, 3))
+        f.attrs["sampling_rate"] = 285.714
+
+
+def _broad_edit(path: Path, kind: str) -> None:
+    import h5py
+
+    with h5py.File(path, "a") as f:
+        if kind == "sampling-rate-1e12":
+            f.attrs["sampling_rate"] = 1e12
+        elif kind == "opt-quat-x2":
+            q = f["opt_quat"][()]
+            del f["opt_quat"]
+            f["opt_quat"] = 2.0 * q
+        elif kind == "movement-yes-no":
+            mv = f["movement"][()]
+            del f["movement"]
+            f["movement"] = np.where(mv, "yes", "no").astype("S3")
+
+
+@pytest.mark.parametrize(("kind", "words"), [
+    ("valid", None),
+    ("sampling-rate-1e12", ("t.hdf5", "Hz")),
+    ("opt-quat-x2", ("t.hdf5", "'opt_quat' row 0 has norm 2")),
+    ("movement-yes-no", ("t.hdf5", "'movement' holds")),
+])
+def test_broad_values_through_import(tmp_path: Path, capsys, kind: str, words):
+    """tests/datasets/test_broad.py checks import_broad's InputError; this is `ahrsref import broad`."""
+    src = tmp_path / "t.hdf5"
+    _tiny_broad(src)
+    _broad_edit(src, kind)
+    code = main(["--quiet", "import", "broad", str(src), "--out", str(tmp_path / "B")])
+    err = capsys.readouterr().err
+    if words is None:
+        assert code == 0, err
+        return
+    assert code == 2
+    one_error_line(err, *words)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["t.hdf5"]
+
+
+@pytest.mark.slow
+def test_tune_failed_points_and_resume(sim, tmp_path: Path, capsys):
+    """Every point fails on G2 (its reference is lost after row 5: score inf). summary.json is
+    strict JSON (no NaN literal), and --resume reads the failed rows back as inf: the scores,
+    the best points and the parameter importance are as before."""
+    runs = [write_run(sim("fms", s, 20.0).run, tmp_path / f"G{s}") for s in (2, 3)]
+    truth = pd.read_parquet(runs[1] / "attitude" / "truth.parquet")
+    truth.loc[5:, ["qw", "qx", "qy", "qz"]] = np.nan
+    truth.to_parquet(runs[1] / "attitude" / "truth.parquet", index=False)
+    (tmp_path / "grid.toml").write_text('objective = "spec"\n[grid]\nsigma_mag_rad = [0.02, 0.05]\n')
+    argv = ["--quiet", "tune", *map(str, runs), "--grid", str(tmp_path / "grid.toml"), "--reference", "truth",
+            "--out", str(tmp_path / "T"), "--workers", "1"]
+
+    def strict(path: Path) -> dict:
+        return json.loads(path.read_text(), parse_constant=lambda c: pytest.fail(f"{c} in {path.name}"))
+
+    assert main(argv) == 0, capsys.readouterr().err
+    first = strict(tmp_path / "T" / "summary.json")
+    scores = pd.read_csv(tmp_path / "T" / "results.csv")["score"].tolist()
+    assert sum(math.isinf(s) for s in scores) == 2 and not any(math.isnan(s) for s in scores), scores
+    assert all(math.isfinite(v) for v in first["importance"].values()), first["importance"]
+    assert main([*argv, "--resume"]) == 0, capsys.readouterr().err
+    again = strict(tmp_path / "T" / "summary.json")
+    assert again["resumed"] == 4 and again["ran_now"] == 0
+    drop = ("resumed", "ran_now")
+    assert {k: v for k, v in again.items() if k not in drop} == {k: v for k, v in first.items() if k not in drop}
+    assert pd.read_csv(tmp_path / "T" / "results.csv")["score"].tolist() == scores

@@ -4,6 +4,7 @@ infinite limit and output folders that would hide data refused with exit 2."""
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import pandas as pd
@@ -86,3 +87,30 @@ def test_relative_smoothed_heading_is_aligned_with_a_warning(sim, tmp_path: Path
     assert abs(m["alignment"]["heading_offset_deg"]) > 1.0  # the sim's true heading is not 0 at the start
     assert m["errors_deg"]["heading"]["rms"] < 1.0
     assert "relative heading" in (tmp_path / "out" / "report.md").read_text()
+
+
+def test_several_runs_are_written_all_or_nothing(sim, tmp_path: Path, capsys, monkeypatch):
+    """A failure at the summary (the last write) leaves the earlier score's folder as it was:
+    no run's new outputs beside the old summary, no folder where there was none."""
+    import ahrsref.pipelines.score as pipeline
+
+    for seed in (1, 2):
+        write_run(sim("fms", seed, 20.0, ekf=True).run, tmp_path / f"r{seed}")
+    argv = ["--quiet", "score", str(tmp_path / "r1"), str(tmp_path / "r2"), "--reference", "truth"]
+    out = tmp_path / "two"
+    assert main([*argv, "--estimate", "ekf", "--out", str(out)]) == 0
+    before = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+
+    def full_disk(_results, folder: Path):  # as a write of summary.csv into the new folder fails
+        raise OSError(28, "No space left on device", str(folder / f".summary.csv.{os.getpid()}.abcd_123.tmp"))
+
+    monkeypatch.setattr(pipeline, "write_summary", full_disk)
+    capsys.readouterr()
+    assert main([*argv, "--estimate", "truth", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and f"{out / 'summary.csv'}: No space left" in err, err  # not the temporary
+    after = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    assert after == before  # truth_vs_truth outputs of r1 and r2 were not left in
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []
+    assert main([*argv, "--estimate", "truth", "--out", str(tmp_path / "new")]) == 2
+    assert not (tmp_path / "new").exists()
