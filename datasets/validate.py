@@ -370,6 +370,11 @@ MAG_TIME_GRIDS_HZ = (10.0, 4.0)
 MAG_TIME_OFFSETS_S = (0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 30.0, 45.0, 60.0, 90.0, 120.0, 180.0, 300.0)
 MAG_TIME_MISFIT_OK = 0.3
 MAG_TIME_MIN_DEG_S = 0.5
+#: An offset must fit this much better than time 0 (misfit ratio) to refuse the field. Measured on
+#: the recorded runs (benchmarks/mag_time.py): no offset fits better than 0 on any BROAD trial or
+#: Rasteiro run (the nearest ratio 1.10, BROAD 07); a slow fms run's field 90 s late reaches 0.46-0.62
+#: (0.5 caught 5 of 10 seeds, 0.7 catches 10).
+MAG_TIME_BETTER = 0.7
 
 
 def mag_time_misfit(t: np.ndarray, omega: np.ndarray, t_mag: np.ndarray, mag: np.ndarray,
@@ -416,9 +421,9 @@ def _best_misfit(t: np.ndarray, omega: np.ndarray, t_mag: np.ndarray, mag: np.nd
 
 def check_mag_time(t: np.ndarray, omega: np.ndarray, t_mag: np.ndarray, mag: np.ndarray, source: str) -> None:
     """Refuse a field whose time stamps disagree with the gyro's (InputError): its turning, as the
-    gyro predicts it (`mag_time_misfit`), fits at a time offset of a second or more at least twice
-    as well as at 0 (a mag table shifted by 90 s gave 23 deg of heading error under a 0.3 deg
-    sigma). On BROAD and Rasteiro as recorded, time 0 fits best on every trial."""
+    gyro predicts it (`mag_time_misfit`), fits at a time offset of half a second or more clearly
+    better than at 0 (`MAG_TIME_BETTER`). A mag table shifted by 90 s gave 23 deg of heading error
+    under a 0.3 deg sigma. On BROAD and Rasteiro as recorded, time 0 fits best on every run."""
     if t_mag.size < 60 or t.size < 60:
         return
     at0 = _best_misfit(t, omega, t_mag, mag, 0.0)
@@ -430,7 +435,7 @@ def check_mag_time(t: np.ndarray, omega: np.ndarray, t_mag: np.ndarray, mag: np.
     if not tried:
         return
     best, off = min(tried)
-    if best < 0.5 * at0 and best < 2.0 * MAG_TIME_MISFIT_OK:  # and that offset does fit
+    if best < MAG_TIME_BETTER * at0 and best < 2.0 * MAG_TIME_MISFIT_OK:  # and that offset does fit
         raise InputError(f"{source}: the field's time stamps disagree with the gyro's: its turning fits the gyro "
                          f"with the field {-off:+g} s earlier than stamped (misfit {best:.2f}) and not as stamped "
                          f"(misfit {at0:.2f}); expected the mag and imu tables on one clock, in seconds")

@@ -427,6 +427,23 @@ def test_a_field_stamped_90_s_late_is_refused(sim, tmp_path: Path, capsys):
     one_error_line(capsys, "mag.parquet", "time stamps disagree with the gyro", "+90 s earlier")
 
 
+def test_the_field_time_check_catches_every_slow_fms_seed():
+    """The fms profile turns slowly: with its field 90 s late the misfit as stamped is only 0.42-0.57
+    against 0.26-0.28 at -90 s (a ratio of 0.46-0.62; the old rule, 0.5, passed half of the seeds).
+    Every seed is refused late and passes as recorded."""
+    from ahrsref.datasets.simulate import simulate
+    from ahrsref.datasets.validate import check_mag_time
+    from ahrsref.errors import InputError
+
+    for seed in range(1, 11):
+        run = simulate("fms", seed=seed).run
+        assert run.mag is not None
+        tm, m = run.mag["t"].to_numpy(), run.mag[["mx", "my", "mz"]].to_numpy()
+        check_mag_time(run.t_s, run.omega_b_rad_s, tm, m, f"seed {seed}")
+        with pytest.raises(InputError, match=r"\+90 s earlier"):
+            check_mag_time(run.t_s, run.omega_b_rad_s, tm + 90.0, m, f"seed {seed}")
+
+
 def test_the_field_time_check_passes_real_data(broad_dir: Path):
     """No false alarm on real logs: every BROAD trial and the field as recorded; the trials whose
     motion decides it are caught when their field is stamped 90 s late."""
