@@ -98,14 +98,16 @@ def clean_stale(dest: Path) -> list[Path]:
     return removed
 
 
-_TEMP_PART = re.compile(r"\.(.+)\.\d{1,10}\.[a-z0-9_]{8}\.tmp")
+#: The temporaries this process made (name -> the output's name), for `visible`.
+_MADE: dict[str, str] = {}
 
 
 def visible(path: str | bytes | os.PathLike[str]) -> str:
-    """``path`` with every temporary of these writers (``.NAME.PID.XXXXXXXX.tmp``) named as the
-    output it becomes (``NAME``): what a message about a refused write should name."""
+    """``path`` with each temporary this process made (``.NAME.PID.XXXXXXXX.tmp``) named as the
+    output it becomes (``NAME``): what a message about a refused write should name. A user's own
+    file of such a name is left as it is."""
     parts = Path(os.fsdecode(path) if isinstance(path, bytes) else str(path)).parts
-    return str(Path(*[m.group(1) if (m := _TEMP_PART.fullmatch(p)) else p for p in parts])) if parts else str(path)
+    return str(Path(*[_MADE.get(p, p) for p in parts])) if parts else str(path)
 
 
 def _prefix(dest: Path) -> str:
@@ -154,9 +156,11 @@ def _named_after(dest: Path, make: Any) -> Any:
     """``make(prefix, suffix, dir)`` for a temporary beside ``dest``; a refusal (permission, a
     full disk) names ``dest``, the output the user asked for, not the hidden temporary."""
     try:
-        return make(prefix=_prefix(dest), suffix=".tmp", dir=dest.parent)
+        made = make(prefix=_prefix(dest), suffix=".tmp", dir=dest.parent)
     except OSError as exc:
         raise OSError(exc.errno, exc.strerror, str(dest)) from None
+    _MADE[Path(made if isinstance(made, str) else made[1]).name] = dest.name
+    return made
 
 
 def exchange(a: Path, b: Path) -> bool:

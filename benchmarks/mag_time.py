@@ -4,16 +4,17 @@ Run: python benchmarks/mag_time.py [--seeds K]. For every BROAD development tria
 Rasteiro run with a magnetometer, and for K seeds of every simulated profile, the
 field's misfit against the gyro as stamped (time 0) and at the best other offset
 tried, their ratio, and whether the check refuses the field as recorded (a false
-alarm), stamped 5 s, 30 s and 90 s late (a catch; a field wholly after the run is
-caught by `check_run_overlap` first, as when a run is read). The rule refuses when the best
-offset's misfit is below `MAG_TIME_BETTER` x time 0's and below 2 x `MAG_TIME_MISFIT_OK`
-(time 0 passes at once below `MAG_TIME_MISFIT_OK`).
+alarm), stamped 0.1, 0.2 and 0.3 s late (a magnetometer's latency: refusing it is a
+false alarm too; a warning is right) and 5 s, 30 s and 90 s late (a catch; a field wholly
+after the run is caught by `check_run_overlap` first, as when a run is read). The rule: the
+best offset's misfit below `MAG_TIME_BETTER` x time 0's and below 2 x `MAG_TIME_MISFIT_OK`
+(time 0 passes at once below `MAG_TIME_MISFIT_OK`) refuses the field at an offset of
+`MAG_TIME_REFUSE_S` or more, and warns (a latency) at a shorter one.
 """
 
 from __future__ import annotations
 
 import argparse
-import math
 import warnings
 from collections.abc import Iterator
 from pathlib import Path
@@ -29,7 +30,7 @@ from ahrsref.errors import InputError
 from ahrsref.progress import set_quiet
 
 BROAD = Path(__file__).resolve().parents[2] / "shared" / "data" / "broad"
-SHIFTS_S = (5.0, 30.0, 90.0)
+SHIFTS_S = (0.1, 0.2, 0.3, 5.0, 30.0, 90.0)
 
 
 def _streams(run: Run) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -37,24 +38,17 @@ def _streams(run: Run) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     return run.t_s, run.omega_b_rad_s, run.mag["t"].to_numpy(), run.mag[["mx", "my", "mz"]].to_numpy()
 
 
-def _ratio(t: np.ndarray, om: np.ndarray, tm: np.ndarray, m: np.ndarray) -> tuple[float, float, float]:
-    """(misfit at 0, best misfit at another offset, that offset [s])."""
-    at0 = v._best_misfit(t, om, tm, m, 0.0)
-    tried = [(v._best_misfit(t, om, tm, m, s * o), s * o) for o in v.MAG_TIME_OFFSETS_S for s in (1.0, -1.0)]
-    tried = [x for x in tried if math.isfinite(x[0])]
-    best, off = min(tried) if tried else (float("nan"), 0.0)
-    return at0, best, off
-
-
-def _refused(t: np.ndarray, om: np.ndarray, tm: np.ndarray, m: np.ndarray) -> bool:
-    """Whether a run with these streams is refused: by the streams' overlap (a field wholly after
-    a short run) or by the field-clock check."""
-    try:
-        v.check_run_overlap(t, {"mag": tm})
-        v.check_mag_time(t, om, tm, m, "probe")
-    except InputError:
-        return True
-    return False
+def _verdict(t: np.ndarray, om: np.ndarray, tm: np.ndarray, m: np.ndarray) -> str:
+    """"refused" (by the streams' overlap, a field wholly after a short run, or by the field-clock
+    check), "warned" (a best offset under `MAG_TIME_REFUSE_S`: a latency) or "no"."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            v.check_run_overlap(t, {"mag": tm})
+            v.check_mag_time(t, om, tm, m, "probe")
+        except InputError:
+            return "refused"
+    return "warned" if any("latency" in str(w.message) for w in caught) else "no"
 
 
 def _runs(seeds: int) -> Iterator[tuple[str, str, Run]]:
@@ -74,28 +68,28 @@ def main() -> None:
     args = ap.parse_args()
     set_quiet(True)
     warnings.simplefilter("ignore")
-    print(f"rule: refuse when best < {v.MAG_TIME_BETTER} x misfit at 0 and best < {2 * v.MAG_TIME_MISFIT_OK}\n")
-    print("| data | run | misfit at 0 | best other (offset) | ratio | refused as recorded | "
-          + " | ".join(f"caught +{s:g} s" for s in SHIFTS_S) + " |")
+    print(f"rule: best < {v.MAG_TIME_BETTER} x misfit at 0 and best < {2 * v.MAG_TIME_MISFIT_OK}: refused at an "
+          f"offset of {v.MAG_TIME_REFUSE_S:g} s or more, warned (a latency) below\n")
+    print("| data | run | misfit at 0 | best other (offset) | ratio | as recorded | "
+          + " | ".join(f"+{s:g} s" for s in SHIFTS_S) + " |")
     print("|---|---|---|---|---|---|" + "---|" * len(SHIFTS_S))
-    tally: dict[str, list[int]] = {}
+    tally: dict[str, list[list[int]]] = {}
     for data, name, run in _runs(args.seeds):
         t, om, tm, m = _streams(run)
-        at0, best, off = _ratio(t, om, tm, m)
-        false_alarm = _refused(t, om, tm, m)
-        caught = [_refused(t, om, tm + s, m) for s in SHIFTS_S]
-        row = tally.setdefault(data, [0, 0] + [0] * len(SHIFTS_S))
-        row[0] += 1
-        row[1] += false_alarm
-        for i, c in enumerate(caught):
-            row[2 + i] += c
+        at0, best, off = v.mag_time_offsets(t, om, tm, m)
+        cells = [_verdict(t, om, tm, m)] + [_verdict(t, om, tm + s, m) for s in SHIFTS_S]
+        row = tally.setdefault(data, [[0, 0] for _ in range(len(cells) + 1)])
+        row[0][0] += 1
+        for i, c in enumerate(cells):
+            row[1 + i][0] += c == "refused"
+            row[1 + i][1] += c == "warned"
         print(f"| {data} | {name} | {at0:.3f} | {best:.3f} ({off:+g} s) | {best / at0:.2f} | "
-              f"{'YES' if false_alarm else 'no'} | " + " | ".join("yes" if c else "no" for c in caught) + " |",
-              flush=True)
-    print("\n| data | runs | false alarms | " + " | ".join(f"caught +{s:g} s" for s in SHIFTS_S) + " |")
+              + " | ".join(cells) + " |", flush=True)
+    print("\nrefused (warned) runs")
+    print("\n| data | runs | as recorded | " + " | ".join(f"+{s:g} s" for s in SHIFTS_S) + " |")
     print("|---|---|---|" + "---|" * len(SHIFTS_S))
     for data, row in tally.items():
-        print(f"| {data} | {row[0]} | {row[1]} | " + " | ".join(str(x) for x in row[2:]) + " |")
+        print(f"| {data} | {row[0][0]} | " + " | ".join(f"{r} ({w})" for r, w in row[1:]) + " |")
 
 
 if __name__ == "__main__":

@@ -364,10 +364,11 @@ def read_run(run_dir: str | os.PathLike[str]) -> Run:
 
 
 def check_clocks(run: Run, root: Path) -> None:
-    """`validate.check_run_overlap` of the run's timed tables (named as files under ``root``)."""
+    """`validate.check_run_overlap` of the run's timed tables (named as files under ``root``); not
+    aiding/position, whose fixes outside the run the smoother leaves out (nothing is held)."""
     tables: dict[str, pd.DataFrame] = {"mag": run.mag} if run.mag is not None else {}
     tables |= {f"attitude/{k}": df for k, df in run.attitude.items()}
-    tables |= {f"aiding/{k}": df for k, df in run.aiding.items()}
+    tables |= {f"aiding/{k}": df for k, df in run.aiding.items() if k != "position"}  # fixes outside: dropped
     if run.scored is not None:
         tables["scored"] = run.scored
     times = {f"{root}/{k}.parquet": df["t"].to_numpy(dtype=np.float64) for k, df in tables.items()

@@ -230,7 +230,8 @@ def open_run(run_dir: str | os.PathLike[str]) -> RunSource:
     mag = scan_sensor(mag_path, "mag") if mag_path.is_file() else None
     aiding = read_aiding(root)
     v.check_run_overlap(imu.t_s, {**({f"{root}/mag.parquet": mag.t_s} if mag is not None else {}),
-                                  **{f"{root}/aiding/{k}.parquet": df["t"].to_numpy() for k, df in aiding.items()}})
+                                  **{f"{root}/aiding/{k}.parquet": df["t"].to_numpy() for k, df in aiding.items()
+                                     if k != "position"}})
     return RunSource(meta=meta, imu=imu, mag=mag, aiding=aiding)
 
 

@@ -99,10 +99,10 @@ def check_sensor_rate(t: np.ndarray, kind: str, source: str) -> None:
                      f"outside [{lo:g}, {hi:g}] Hz (expected seconds{likely})")
 
 
-#: A table spanning this many times the IMU's span at under `SLOW_TABLE_HZ`, when a time unit
-#: would make it fit the IMU's span at a sensor's rate, is in that unit (truth stamped in ms:
-#: 0.1 Hz over 1000 times the run). Long logs at their own rate (an hour of reference INS or
-#: depth beside a short IMU clip) are fine.
+#: A table spanning this many times the IMU's span at `SLOW_TABLE_HZ` or slower, when a time unit
+#: rescales it onto most of the IMU's span at a sensor's rate, is in that unit (truth stamped in
+#: ms: 0.1 Hz over 1000 times the run). Long logs on the IMU's clock (an hour of reference INS or
+#: of slow depth beside a short IMU clip) are fine: rescaled they cover a sliver of it.
 SPAN_RATIO_LIMIT = 20.0
 SLOW_TABLE_HZ = 1.0
 
@@ -113,28 +113,31 @@ def _clock(x: float, t0: float) -> str:
 
 
 def check_overlap(t: np.ndarray, imu_t: tuple[float, float], source: str, rate_test: bool = True) -> None:
-    """Refuse a timed table (checked ``t``, 2 rows or more) not on the IMU's clock and unit: lying
-    wholly outside the IMU's span [t0, t1] (by more than 5 % of it and 1 s: consumers interpolate a
-    stream and hold its end values, so it would be applied over the whole run), or, with
-    ``rate_test``, slower than `SLOW_TABLE_HZ` over `SPAN_RATIO_LIMIT` times the span when a time
-    unit makes it fit at a sensor's rate. The message gives times from the IMU's first sample."""
+    """Refuse a timed table (``t``, 2 rows or more) not on the IMU's clock and unit: lying wholly
+    outside the IMU's span [t0, t1] (by more than 5 % of it and 1 s: consumers interpolate a stream
+    and hold its end values, so it would be applied over the whole run), or, with ``rate_test``, at
+    `SLOW_TABLE_HZ` or slower over `SPAN_RATIO_LIMIT` times the span when a time unit rescales it
+    onto most of the IMU's span at a sensor's rate. The message gives times from the IMU's first
+    sample."""
     if t.size < 2:
-        return  # one position fix: the smoother drops a fix outside its span
+        return
     t0, t1 = imu_t
     span = max(t1 - t0, 1e-9)
     a, b = float(t[0]), float(t[-1])
     tol = max(1.0, 0.05 * span)
     dt = float(np.median(np.diff(t)))
+    if not (math.isfinite(dt) and dt > 0 and math.isfinite(a) and math.isfinite(b)):
+        return  # check_time_values names it
 
-    def fits(f: float) -> bool:  # scaled by f: mostly within the IMU's span, a fair part of it, at a sensor's rate
+    def fits(f: float) -> bool:  # rescaled by f: covers most of the IMU's span, lies mostly in it, a sensor's rate
         lo, hi = a * f, b * f
         inside = max(0.0, min(hi, t1) - max(lo, t0))
-        return hi - lo >= 0.05 * span and inside >= 0.5 * (hi - lo) and 1.0 <= 1.0 / (dt * f) <= 40_000.0
+        return inside >= 0.5 * span and inside >= 0.5 * (hi - lo) and 1.0 <= 1.0 / (dt * f) <= 40_000.0
 
     unit = next((u for u, f in _TIME_UNITS if fits(f)), None)
     if b < t0 - tol or a > t1 + tol:
         what = "lies wholly outside"
-    elif rate_test and b - a > SPAN_RATIO_LIMIT * span and 1.0 / dt < SLOW_TABLE_HZ and unit is not None:
+    elif rate_test and b - a > SPAN_RATIO_LIMIT * span and 1.0 / dt <= SLOW_TABLE_HZ and unit is not None:
         what = f"at {1.0 / dt:.3g} Hz is {(b - a) / span:.3g} times as long as"
     else:
         return
@@ -375,6 +378,9 @@ MAG_TIME_MIN_DEG_S = 0.5
 #: Rasteiro run (the nearest ratio 1.10, BROAD 07); a slow fms run's field 90 s late reaches 0.46-0.62
 #: (0.5 caught 5 of 10 seeds, 0.7 catches 10).
 MAG_TIME_BETTER = 0.7
+#: A best offset this long or longer [s] is another clock (refused); a shorter one a sensor's latency
+#: (warned): BROAD trials with their field 0.3 s late fit best at 0.5 s on 4 of 14.
+MAG_TIME_REFUSE_S = 1.0
 
 
 def mag_time_misfit(t: np.ndarray, omega: np.ndarray, t_mag: np.ndarray, mag: np.ndarray,
@@ -419,26 +425,40 @@ def _best_misfit(t: np.ndarray, omega: np.ndarray, t_mag: np.ndarray, mag: np.nd
     return min(got) if got else float("nan")
 
 
-def check_mag_time(t: np.ndarray, omega: np.ndarray, t_mag: np.ndarray, mag: np.ndarray, source: str) -> None:
-    """Refuse a field whose time stamps disagree with the gyro's (InputError): its turning, as the
-    gyro predicts it (`mag_time_misfit`), fits at a time offset of half a second or more clearly
-    better than at 0 (`MAG_TIME_BETTER`). A mag table shifted by 90 s gave 23 deg of heading error
-    under a 0.3 deg sigma. On BROAD and Rasteiro as recorded, time 0 fits best on every run."""
-    if t_mag.size < 60 or t.size < 60:
-        return
+def mag_time_offsets(t: np.ndarray, omega: np.ndarray, t_mag: np.ndarray,
+                     mag: np.ndarray) -> tuple[float, float, float]:
+    """(misfit as stamped, best misfit at another offset of `MAG_TIME_OFFSETS_S`, that offset [s]);
+    NaN where too little turning or overlap decides (see `mag_time_misfit`)."""
     at0 = _best_misfit(t, omega, t_mag, mag, 0.0)
-    if not math.isfinite(at0) or at0 < MAG_TIME_MISFIT_OK:
-        return
     tried = [(_best_misfit(t, omega, t_mag, mag, sgn * off), sgn * off)
              for off in MAG_TIME_OFFSETS_S for sgn in (1.0, -1.0)]
     tried = [(x, off) for x, off in tried if math.isfinite(x)]
-    if not tried:
+    best, off = min(tried) if tried else (float("nan"), 0.0)
+    return at0, best, off
+
+
+def check_mag_time(t: np.ndarray, omega: np.ndarray, t_mag: np.ndarray, mag: np.ndarray, source: str) -> None:
+    """Refuse a field whose time stamps disagree with the gyro's (InputError): its turning, as the
+    gyro predicts it (`mag_time_misfit`), fits at a time offset of `MAG_TIME_REFUSE_S` or more
+    clearly better than at 0 (`MAG_TIME_BETTER`); at a shorter offset (a latency) it warns. A mag
+    table shifted by 90 s gave 23 deg of heading error under a 0.3 deg sigma. On BROAD and Rasteiro
+    as recorded, time 0 fits best on every run."""
+    if t_mag.size < 60 or t.size < 60:
         return
-    best, off = min(tried)
-    if best < MAG_TIME_BETTER * at0 and best < 2.0 * MAG_TIME_MISFIT_OK:  # and that offset does fit
-        raise InputError(f"{source}: the field's time stamps disagree with the gyro's: its turning fits the gyro "
-                         f"with the field {-off:+g} s earlier than stamped (misfit {best:.2f}) and not as stamped "
-                         f"(misfit {at0:.2f}); expected the mag and imu tables on one clock, in seconds")
+    at0 = _best_misfit(t, omega, t_mag, mag, 0.0)
+    if not math.isfinite(at0) or at0 < MAG_TIME_MISFIT_OK:  # fits as stamped: no search
+        return
+    _, best, off = mag_time_offsets(t, omega, t_mag, mag)
+    if not (best < MAG_TIME_BETTER * at0 and best < 2.0 * MAG_TIME_MISFIT_OK):  # no other offset clearly fits
+        return
+    said = (f"its turning fits the gyro with the field {-off:+g} s earlier than stamped (misfit {best:.2f}) and "
+            f"not as stamped (misfit {at0:.2f})")
+    if abs(off) < MAG_TIME_REFUSE_S:  # a latency, not another clock: the field is used as stamped
+        warnings.warn(f"{source}: {said}: a magnetometer latency? Heading errs during fast turns; shift the "
+                      "mag table's t by it", AhrsrefWarning, stacklevel=3)
+        return
+    raise InputError(f"{source}: the field's time stamps disagree with the gyro's: {said}; expected the mag and "
+                     "imu tables on one clock, in seconds")
 
 
 def check_tables_gyro(imu: pd.DataFrame, source: str) -> None:

@@ -99,14 +99,15 @@ def open_client(scheduler: str | None = None, workers: int | None = None,
                                        processes=True, dashboard_address=":0", silence_logs=logging.CRITICAL,
                                        memory_limit=memory_limit or "auto")
             client = Client(cluster)
-            from ahrsref.pipelines.worker_setup import IgnoreSigint
-
-            client.register_plugin(IgnoreSigint())  # workers the nanny starts later, too
     except (OSError, ValueError, TypeError, KeyError, AssertionError, TimeoutError) as exc:
         if cluster is not None:
             cluster.close()
         raise InputError(f"--scheduler {scheduler}: cannot reach a Dask scheduler there ({one_line(exc)})") from None
     try:
+        if cluster is not None:
+            from ahrsref.pipelines.worker_setup import IgnoreSigint
+
+            client.register_plugin(IgnoreSigint())  # workers the nanny starts later, too
         yield client
     finally:
         client.close()

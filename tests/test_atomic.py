@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from ahrsref.atomic import atomic_file, atomic_folder, staged_files, write_bytes, write_text
+from ahrsref.atomic import atomic_file, atomic_folder, staged_files, visible, write_bytes, write_text
 
 
 def _mode(p: Path) -> int:
@@ -160,3 +160,13 @@ def test_replacing_a_folder_is_one_step_where_the_system_swaps(tmp_path: Path, m
     if sys.platform.startswith("linux") and atomic.exchange(a, b):  # the call exists here
         assert (b / "x").read_text() == "a" and not (a / "x").exists()
         assert calls == [], calls  # the folder was swapped in, not renamed aside and back
+
+
+def test_messages_name_the_output_not_its_temporary(tmp_path: Path):
+    """`visible` maps the temporaries this process made to their outputs' names, nothing else:
+    a user's own folder that looks like one keeps its name."""
+    own = tmp_path / ".cache.123.abcdefgh.tmp" / "run" / "mag.parquet"
+    assert visible(own) == str(own)
+    with atomic_folder(tmp_path / "S") as folder, atomic_file(folder / "summary.csv") as tmp:
+        assert visible(tmp) == str(tmp_path / "S" / "summary.csv")
+        assert visible(folder / "r1" / "report.md") == str(tmp_path / "S" / "r1" / "report.md")

@@ -311,6 +311,25 @@ def test_streams_on_the_imus_clock_but_longer_or_earlier_are_fine(run_dir: Path)
     assert set(run.attitude) >= {"ins", "truth"} and len(run.aiding["depth"]) == 3600
 
 
+def test_slow_long_logs_and_fixes_before_the_run_are_fine():
+    """Relative stamps from 0 (where a ms rescale could land on the run): an hour of 0.5 Hz depth
+    or 0.2 Hz USBL beside a 60 s clip, and fixes taken before logging (the smoother drops fixes
+    outside its span) pass; a 1 kHz reference stamped in ms (1 Hz over 1000 times the run) does not."""
+    from ahrsref.datasets.validate import check_run_overlap
+    from ahrsref.errors import InputError
+
+    imu = np.arange(0.0, 60.0, 0.01)
+    check_run_overlap(imu, {"depth": np.arange(0.0, 3600.0, 2.0), "usbl": np.arange(0.0, 3600.0, 5.0)})
+    with pytest.raises(InputError, match=r"at 1 Hz is 1e\+03 times as long as .* fits if t is in ms"):
+        check_run_overlap(imu, {"ref": np.arange(0.0, 60.0, 0.001) * 1e3})
+
+
+def test_position_fixes_before_logging_are_no_clock_error(run_dir: Path):
+    pd.DataFrame({"t": [-10.0, -5.0], "north_m": 0.0, "east_m": 0.0, "sigma_m": 5.0}).to_parquet(
+        run_dir / "aiding" / "position.parquet")
+    assert len(read_run(run_dir).aiding["position"]) == 2
+
+
 def test_a_table_wholly_outside_is_named_from_the_imus_first_sample(run_dir: Path, capsys):
     """On epoch-sized stamps the message stays readable: times from the IMU's first sample."""
     for path in run_dir.rglob("*.parquet"):
@@ -449,7 +468,7 @@ def test_the_field_time_check_passes_real_data(broad_dir: Path):
     motion decides it are caught when their field is stamped 90 s late."""
     from ahrsref.datasets.broad import import_broad
     from ahrsref.datasets.validate import check_mag_time
-    from ahrsref.errors import InputError
+    from ahrsref.errors import AhrsrefWarning, InputError
 
     files = sorted(broad_dir.glob("*.hdf5"))  # the fixture skips where ../shared/data is absent
     caught = 0
@@ -463,6 +482,11 @@ def test_the_field_time_check_passes_real_data(broad_dir: Path):
         except InputError:
             caught += 1
     assert caught >= 0.75 * len(files), caught  # measured: 12 of 14 development trials (07 and 32 undecided)
+    run = import_broad(files[0])  # trial 01 with its field 0.3 s late fits best 0.5 s earlier: a latency
+    assert run.mag is not None
+    with pytest.warns(AhrsrefWarning, match="a magnetometer latency"):
+        check_mag_time(run.t_s, run.omega_b_rad_s, run.mag["t"].to_numpy() + 0.3,
+                       run.mag[["mx", "my", "mz"]].to_numpy(), files[0].name)
 
 
 def test_an_empty_scored_cell_is_no_verdict(tmp_path: Path, capsys):

@@ -4,7 +4,6 @@ infinite limit and output folders that would hide data refused with exit 2."""
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import pandas as pd
@@ -101,8 +100,11 @@ def test_several_runs_are_written_all_or_nothing(sim, tmp_path: Path, capsys, mo
     assert main([*argv, "--estimate", "ekf", "--out", str(out)]) == 0
     before = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
 
-    def full_disk(_results, folder: Path):  # as a write of summary.csv into the new folder fails
-        raise OSError(28, "No space left on device", str(folder / f".summary.csv.{os.getpid()}.abcd_123.tmp"))
+    def full_disk(_results, folder: Path):  # the disk fills while summary.csv's temporary is written
+        from ahrsref.atomic import atomic_file
+
+        with atomic_file(folder / "summary.csv") as tmp:
+            raise OSError(28, "No space left on device", str(tmp))
 
     monkeypatch.setattr(pipeline, "write_summary", full_disk)
     capsys.readouterr()
