@@ -75,8 +75,10 @@ def find_gaps(t_s: np.ndarray, factor: float = GAP_FACTOR) -> list[tuple[float, 
 
 #: The sample rates a sensor table may have [Hz]: a median interval outside them is time in
 #: another unit (ms, us, ns read as s), not a sensor. 40 kHz is above the fastest MEMS output
-#: rates (32 kHz gyro ODR of the ICM-42688), and below a 50 Hz log's ms read as us (50 kHz).
-SENSOR_RATE_HZ = {"imu": (1.0, 40_000.0), "mag": (0.2, 40_000.0)}
+#: rates (32 kHz gyro ODR of the ICM-42688), and below a 50 Hz log's ms read as us (50 kHz). An
+#: IMU below 5 Hz integrates no turn (the simulator's sensors start at 10 Hz), and a 1 kHz IMU
+#: stamped in ms reads as 1 Hz.
+SENSOR_RATE_HZ = {"imu": (5.0, 40_000.0), "mag": (0.2, 40_000.0)}
 _TIME_UNITS = (("is in ms", 1e-3), ("is in us", 1e-6), ("is in ns", 1e-9), ("was seconds read as ms", 1e3),
                ("was seconds read as us", 1e6), ("was seconds read as ns", 1e9))
 

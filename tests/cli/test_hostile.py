@@ -255,6 +255,15 @@ def test_time_in_nanoseconds_names_the_unit(run_dir: Path, capsys):
         one_error_line(capsys, "imu.parquet", "if t is in ns, 100 Hz")
 
 
+def test_a_1_khz_imu_stamped_in_ms_is_no_1_hz_imu(run_dir: Path, capsys):
+    """1 kHz in ms reads as 1 Hz, which the rate range allowed: an IMU below 5 Hz integrates no turn."""
+    t = np.arange(0.0, 30.0, 0.001)
+    imu = pd.DataFrame({"t": t * 1e3, "gx": 0.0, "gy": 0.0, "gz": 0.0, "ax": 0.0, "ay": 0.0, "az": -9.81})
+    imu.to_parquet(run_dir / "imu.parquet")
+    assert main(["--quiet", "info", str(run_dir)]) == 2
+    one_error_line(capsys, "imu.parquet", "a rate of 1 Hz, outside [5, 40000] Hz", "if t is in ms, 1000 Hz")
+
+
 def test_a_field_in_milliseconds_against_an_imu_in_seconds(run_dir: Path, capsys):
     mag = pd.read_parquet(run_dir / "mag.parquet")
     mag["t"] = mag["t"] * 1e3
