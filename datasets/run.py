@@ -358,22 +358,24 @@ def read_run(run_dir: str | os.PathLike[str]) -> Run:
     aiding = read_aiding(root)
     sc_path = root / "scored.parquet"
     scored = v.validate_scored(_read_parquet(sc_path), str(sc_path)) if sc_path.is_file() else None
-    run = Run(imu=imu, meta=meta, mag=mag, attitude=attitude, aiding=aiding, scored=scored)
-    check_clocks(run, root)
-    return run
+    check_clocks(root, imu["t"].to_numpy(), mag, attitude, aiding, scored)
+    return Run(imu=imu, meta=meta, mag=mag, attitude=attitude, aiding=aiding, scored=scored)
 
 
-def check_clocks(run: Run, root: Path) -> None:
-    """`validate.check_run_overlap` of the run's timed tables (named as files under ``root``); not
-    aiding/position, whose fixes outside the run the smoother leaves out (nothing is held)."""
-    tables: dict[str, pd.DataFrame] = {"mag": run.mag} if run.mag is not None else {}
-    tables |= {f"attitude/{k}": df for k, df in run.attitude.items()}
-    tables |= {f"aiding/{k}": df for k, df in run.aiding.items() if k != "position"}  # fixes outside: dropped
-    if run.scored is not None:
-        tables["scored"] = run.scored
+def check_clocks(root: Path, imu_t: np.ndarray, mag: pd.DataFrame | None = None,
+                 attitude: dict[str, pd.DataFrame] | None = None, aiding: dict[str, pd.DataFrame] | None = None,
+                 scored: pd.DataFrame | None = None) -> None:
+    """`validate.check_run_overlap` of a run's timed tables (named as files under ``root``) against
+    the IMU's stamps ``imu_t``; not aiding/position, whose fixes outside the run the smoother leaves
+    out (nothing is held)."""
+    tables: dict[str, pd.DataFrame] = {"mag": mag} if mag is not None else {}
+    tables |= {f"attitude/{k}": df for k, df in (attitude or {}).items()}
+    tables |= {f"aiding/{k}": df for k, df in (aiding or {}).items() if k != "position"}
+    if scored is not None:
+        tables["scored"] = scored
     times = {f"{root}/{k}.parquet": df["t"].to_numpy(dtype=np.float64) for k, df in tables.items()
              if "t" in df.columns and pd.api.types.is_numeric_dtype(df["t"])}
-    v.check_run_overlap(run.imu["t"].to_numpy(dtype=np.float64), times, masks=(f"{root}/scored.parquet",))
+    v.check_run_overlap(np.asarray(imu_t, dtype=np.float64), times, masks=(f"{root}/scored.parquet",))
 
 
 #: Rows per Parquet row group in the tables a run folder is written with: a
@@ -404,7 +406,7 @@ def write_run(run: Run, run_dir: str | os.PathLike[str]) -> Path:
     dest = check_out(run_dir, "folder", run_folder_ok=True)
     if set(v.IMU_COLUMNS) <= set(run.imu.columns) and len(run.imu) >= 2:  # an importer's unit error stops here
         v.check_tables_gyro(run.imu, f"{dest}/imu.parquet")
-        check_clocks(run, dest)
+        check_clocks(dest, run.imu["t"].to_numpy(), run.mag, run.attitude, run.aiding, run.scored)
     if dest.exists():
         if not dest.is_dir():
             raise InputError(f"{dest}: exists and is not a folder (expected a run folder path)")

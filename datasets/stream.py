@@ -34,6 +34,7 @@ from ahrsref.atomic import atomic_file
 from ahrsref.datasets import validate as v
 from ahrsref.datasets.run import (
     Run,
+    check_clocks,
     check_name,
     dictionary_columns,
     imu_table,
@@ -229,9 +230,7 @@ def open_run(run_dir: str | os.PathLike[str]) -> RunSource:
     mag_path = root / "mag.parquet"
     mag = scan_sensor(mag_path, "mag") if mag_path.is_file() else None
     aiding = read_aiding(root)
-    v.check_run_overlap(imu.t_s, {**({f"{root}/mag.parquet": mag.t_s} if mag is not None else {}),
-                                  **{f"{root}/aiding/{k}.parquet": df["t"].to_numpy() for k, df in aiding.items()
-                                     if k != "position"}})
+    check_clocks(root, imu.t_s, None if mag is None else pd.DataFrame({"t": mag.t_s}), aiding=aiding)
     return RunSource(meta=meta, imu=imu, mag=mag, aiding=aiding)
 
 

@@ -431,12 +431,15 @@ def mag_time_offsets(t: np.ndarray, omega: np.ndarray, t_mag: np.ndarray,
                      mag: np.ndarray) -> tuple[float, float, float]:
     """(misfit as stamped, best misfit at another offset of `MAG_TIME_OFFSETS_S`, that offset [s]);
     NaN where too little turning or overlap decides (see `mag_time_misfit`)."""
-    at0 = _best_misfit(t, omega, t_mag, mag, 0.0)
+    return (_best_misfit(t, omega, t_mag, mag, 0.0), *_best_offset(t, omega, t_mag, mag))
+
+
+def _best_offset(t: np.ndarray, omega: np.ndarray, t_mag: np.ndarray, mag: np.ndarray) -> tuple[float, float]:
+    """(best misfit, its offset [s]) over `MAG_TIME_OFFSETS_S` of either sign (NaN, 0 where none decides)."""
     tried = [(_best_misfit(t, omega, t_mag, mag, sgn * off), sgn * off)
              for off in MAG_TIME_OFFSETS_S for sgn in (1.0, -1.0)]
     tried = [(x, off) for x, off in tried if math.isfinite(x)]
-    best, off = min(tried) if tried else (float("nan"), 0.0)
-    return at0, best, off
+    return min(tried) if tried else (float("nan"), 0.0)
 
 
 def check_mag_time(t: np.ndarray, omega: np.ndarray, t_mag: np.ndarray, mag: np.ndarray, source: str) -> None:
@@ -450,7 +453,7 @@ def check_mag_time(t: np.ndarray, omega: np.ndarray, t_mag: np.ndarray, mag: np.
     at0 = _best_misfit(t, omega, t_mag, mag, 0.0)
     if not math.isfinite(at0) or at0 < MAG_TIME_MISFIT_OK:  # fits as stamped: no search
         return
-    _, best, off = mag_time_offsets(t, omega, t_mag, mag)
+    best, off = _best_offset(t, omega, t_mag, mag)
     if not (best < MAG_TIME_BETTER * at0 and best < 2.0 * MAG_TIME_MISFIT_OK):  # no other offset clearly fits
         return
     said = (f"its turning fits the gyro with the field {-off:+g} s earlier than stamped (misfit {best:.2f}) and "
